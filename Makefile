@@ -1,0 +1,40 @@
+# DiSA-IQL zoo. `make test` and `make demo` set up .venv/ on first use.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install test test-all lint format bench demo clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)  ## create .venv/ and install the project with dev extras
+
+test: $(STAMP)  ## default test suite (slow tests excluded)
+	$(PY) -m pytest -q
+
+test-all: $(STAMP)  ## every test, slow ones included
+	$(PY) -m pytest -q -m ""
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
+	$(PY) benchmarks/bench_env.py
+	@if [ -f benchmarks/bench_losses.py ]; then $(PY) benchmarks/bench_losses.py; fi
+
+demo: $(STAMP)  ## scripted controller on a few goals -> outputs/demo/
+	$(PY) -m envs.demo
+
+clean:
+	rm -rf $(VENV) outputs multirun .pytest_cache .ruff_cache
