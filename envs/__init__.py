@@ -1,0 +1,15 @@
+"""Soft snake simulator: batched TorchRL env, physics, goal regions, gymnasium wrapper."""
+
+from envs.goals import GOAL_REGIONS, sample_goals
+from envs.params import SnakeParams
+from envs.soft_snake import ACTION_MODES, SoftSnakeEnv, bearing_error, goal_reward
+
+__all__ = [
+    "ACTION_MODES",
+    "GOAL_REGIONS",
+    "SnakeParams",
+    "SoftSnakeEnv",
+    "bearing_error",
+    "goal_reward",
+    "sample_goals",
+]

@@ -1,0 +1,47 @@
+"""Goal regions of the task (DESIGN.md 2.3): annulus sectors around the start point."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+#: Angle intervals [start, start + width) of each goal region, rad.
+GOAL_REGIONS: dict[str, tuple[float, float]] = {
+    "full": (0.0, 2.0 * math.pi),
+    "left": (math.pi / 2, math.pi),  # x < 0
+    "right": (-math.pi / 2, math.pi),  # x > 0
+}
+
+
+def check_goal_region(region: str) -> str:
+    """Return ``region`` or raise a ValueError listing the valid names."""
+    if region not in GOAL_REGIONS:
+        raise ValueError(f"unknown goal_region {region!r}; valid: {sorted(GOAL_REGIONS)}")
+    return region
+
+
+def sample_goals(
+    n: int,
+    region: str = "full",
+    radius_range: tuple[float, float] = (0.3, 0.8),
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Sample ``n`` goals (x, y) in metres, [n, 2], radius and angle uniform in the region.
+
+    Random numbers are drawn on the CPU in float64 so goals do not depend on the device.
+    """
+    start, width = GOAL_REGIONS[check_goal_region(region)]
+    lo, hi = radius_range
+    if not 0.0 <= lo <= hi:
+        raise ValueError(f"radius_range must satisfy 0 <= low <= high, got {radius_range}")
+    u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
+    radius = lo + (hi - lo) * u[:, 0]
+    angle = start + width * u[:, 1]
+    return torch.stack((radius * torch.cos(angle), radius * torch.sin(angle)), -1).to(dtype)
+
+
+def goal_half(goal: torch.Tensor) -> torch.Tensor:
+    """Which half-plane a goal [..., 2] lies in: True for the left half (x < 0)."""
+    return goal[..., 0] < 0

@@ -1,0 +1,169 @@
+"""Batched torch dynamics of the soft snake (DESIGN.md 2.1-2.2), no loop over envs or elements.
+
+Notation (B envs, N body elements): ``I0[f] = f @ M`` is the mean-zero running integral along
+the body, ``theta = Theta + I0[kappa]`` the element angles, ``r = I0[(cos, sin) theta]`` the
+element positions relative to the centre of mass. Internal forces are eliminated: the centre
+of mass and the mean heading are driven by the anisotropic viscous ground friction alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from envs.params import SnakeParams
+
+
+@dataclass
+class SnakeState:
+    """Rigid-body state of B snakes; the shape is a known function of the actuation clock.
+
+    Attributes:
+        com: centre of mass Xbar, m, [B, 2].
+        heading: mean tangent angle Theta, rad (not wrapped), [B].
+        com_vel: d Xbar / dt, m/s, [B, 2].
+        heading_rate: d Theta / dt, rad/s, [B].
+    """
+
+    com: torch.Tensor
+    heading: torch.Tensor
+    com_vel: torch.Tensor
+    heading_rate: torch.Tensor
+
+
+@dataclass
+class Actuation:
+    """Actuation of one RL step for B snakes.
+
+    Attributes:
+        bias: channel biases b at the end of the step, curvature 1/m, [B, 4].
+        bias_prev: biases at the start of the step (linear ramp between the two), [B, 4].
+        direction: wave direction c in {-1, +1}, [B].
+    """
+
+    bias: torch.Tensor
+    bias_prev: torch.Tensor
+    direction: torch.Tensor
+
+
+class SnakeDynamics:
+    """Precomputed operators and the semi-implicit Euler integrator for one dtype/device."""
+
+    def __init__(
+        self,
+        params: SnakeParams,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.p = params
+        kw = {"dtype": torch.float64}
+        sigma = torch.as_tensor(params.channel_signs(), **kw)  # [4, N]
+        m = torch.as_tensor(params.antiderivative_matrix(), **kw)  # [N, N]
+        self.i0 = m.to(dtype=dtype, device=device)
+        # I0[kappa] = pressure @ (sigma @ M): the curvature is only ever needed integrated.
+        self.i0_sigma = (sigma @ m).to(dtype=dtype, device=device)  # [4, N]
+        self.phase = (torch.arange(4, **kw) * math.pi / 2).to(dtype=dtype, device=device)
+        self.friction_scale = params.density * params.h * params.gravity
+
+    def integrated_curvatures(
+        self, t: float | torch.Tensor, act: Actuation
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """I0 of kappa, kappa_t and kappa_tt at clock ``t`` (s, scalar or [B]), each [B, N]."""
+        p = self.p
+        if isinstance(t, torch.Tensor):
+            t = t[:, None]
+        arg = act.direction[:, None] * (p.omega * t) + self.phase  # [B, 4]
+        sin, cos = torch.sin(arg), torch.cos(arg)
+        ramp = act.bias - act.bias_prev
+        pressure = torch.stack(
+            (
+                p.amplitude * sin + act.bias_prev + ramp * (t / p.period),
+                (p.amplitude * p.omega) * act.direction[:, None] * cos + ramp / p.period,
+                (-p.amplitude * p.omega**2) * sin,
+            )
+        )  # [3, B, 4]
+        out = pressure @ self.i0_sigma  # [3, B, N]
+        return out[0], out[1], out[2]
+
+    def shape(self, heading: torch.Tensor, i0_kappa: torch.Tensor) -> torch.Tensor:
+        """Element positions relative to the centre of mass, m, [2, B, N] (x then y)."""
+        theta = heading[:, None] + i0_kappa
+        return torch.stack((torch.cos(theta), torch.sin(theta))) @ self.i0  # [2, B, N]
+
+    def accelerations(
+        self,
+        state: SnakeState,
+        i0_kappa: torch.Tensor,
+        i0_kappa_t: torch.Tensor,
+        i0_kappa_tt: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """COM acceleration [B, 2] (m/s^2) and heading acceleration [B] (rad/s^2)."""
+        p = self.p
+        theta = state.heading[:, None] + i0_kappa
+        cos, sin = torch.cos(theta), torch.sin(theta)  # tangent (cos, sin), normal (-sin, cos)
+        theta_t = state.heading_rate[:, None] + i0_kappa_t
+        spin2 = theta_t * theta_t
+        fields = torch.stack(
+            (
+                cos,
+                sin,
+                -sin * theta_t,
+                cos * theta_t,
+                -cos * spin2 - sin * i0_kappa_tt,
+                -sin * spin2 + cos * i0_kappa_tt,
+            )
+        )  # [6, B, N]
+        rx, ry, vx, vy, ax, ay = fields @ self.i0  # r, shape velocity, shape acceleration
+        ux = vx + state.com_vel[:, 0:1]
+        uy = vy + state.com_vel[:, 1:2]
+        u_n = uy * cos - ux * sin
+        u_s = ux * cos + uy * sin
+        # f = -rho h g (mu_t u_n n^ + mu_f u_s s^)
+        gn = (-self.friction_scale * p.mu_transverse) * u_n
+        gs = (-self.friction_scale * p.mu_forward) * u_s
+        fx = gs * cos - gn * sin
+        fy = gs * sin + gn * cos
+        com_acc = torch.stack((fx.sum(-1), fy.sum(-1)), -1) / (p.density * p.length)
+        torque = (rx * fy - ry * fx).sum(-1) / (p.density * p.h)
+        inertial = (rx * ay - ry * ax).sum(-1)
+        heading_acc = (torque - inertial) / (rx * rx + ry * ry).sum(-1)
+        return com_acc, heading_acc
+
+    def step(
+        self, state: SnakeState, act: Actuation, goal: torch.Tensor, active: torch.Tensor
+    ) -> tuple[SnakeState, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Integrate one actuation period (``n_substeps`` substeps of semi-implicit Euler).
+
+        Envs with ``active`` False ([B] bool) do not move. An env whose COM comes within
+        ``goal_tolerance`` of ``goal`` ([B, 2], m) stops at that substep.
+
+        Returns:
+            new state, success [B] bool, substeps run [B] int64, clock at the stop [B] (s).
+        """
+        p = self.p
+        dt = p.dt
+        running = active.clone()
+        success = torch.zeros_like(active)
+        n_sub = torch.zeros(active.shape, dtype=torch.int64, device=active.device)
+        com, heading = state.com, state.heading
+        com_vel, heading_rate = state.com_vel, state.heading_rate
+        for k in range(p.n_substeps):
+            if not bool(running.any()):
+                break
+            h = running.to(com.dtype) * dt  # substep length, 0 for stopped envs
+            i0k, i0k_t, i0k_tt = self.integrated_curvatures(k * dt, act)
+            com = com + com_vel * h[:, None]
+            heading = heading + heading_rate * h
+            com_acc, heading_acc = self.accelerations(
+                SnakeState(com, heading, com_vel, heading_rate), i0k, i0k_t, i0k_tt
+            )
+            com_vel = com_vel + com_acc * h[:, None]
+            heading_rate = heading_rate + heading_acc * h
+            n_sub += running
+            reached = running & ((com - goal).norm(dim=-1) <= p.goal_tolerance)
+            success |= reached
+            running &= ~reached
+        clock = n_sub.to(com.dtype) * dt
+        return SnakeState(com, heading, com_vel, heading_rate), success, n_sub, clock
