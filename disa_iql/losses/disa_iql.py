@@ -1,0 +1,113 @@
+"""DiSA-IQL: IQL with a detached, annealed uncertainty penalty in the backup and the actor."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from disa_iql.losses.iql import FusedIQLLoss
+from disa_iql.penalties import Penalty, PenaltyInputs, make_penalty
+
+
+class DiSAIQLLoss(FusedIQLLoss):
+    r"""DiSA-IQL loss (a :class:`torchrl.objectives.IQLLoss` subclass).
+
+    * V loss: IQL's expectile regression, unchanged.
+    * Q target: :math:`r + \gamma (1 - d) (V(s') - P(s, a))`.
+    * Actor: advantage-weighted regression with :math:`A = Q(s, a) - V(s) - P(s, a)`.
+    * :math:`P = \alpha_t \, \mathrm{penalty}(\cdot)` is detached;
+      :math:`\alpha_t = \alpha_0 \max(0, 1 - t / T_{max})`.
+
+    The step counter ``t`` is a buffer (``schedule_step``, in ``state_dict``, so checkpoints
+    resume the schedule). It advances by one on every forward in training mode with grad
+    enabled, i.e. once per gradient step; evaluation under ``torch.no_grad()`` leaves it alone.
+
+    Args:
+        actor_network, qvalue_network, value_network: as for IQLLoss.
+
+    Keyword Args:
+        penalty: a :class:`~disa_iql.penalties.Penalty` or a registered name (built with its
+            defaults).
+        total_steps: :math:`T_{max}`, the real number of gradient steps of the run.
+        **kwargs: IQLLoss keyword arguments (``temperature``, ``expectile``, ``num_qvalue_nets``,
+            ``loss_function``, ...).
+    """
+
+    @dataclass
+    class _AcceptedKeys(FusedIQLLoss._AcceptedKeys):
+        """IQL's keys plus ``visit_count``: N(s, a), ``[B, 1]`` (or ``[B]``) float."""
+
+        visit_count: NestedKey = "visit_count"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = [*FusedIQLLoss.out_keys, "penalty", "alpha"]
+
+    def __init__(
+        self,
+        actor_network,
+        qvalue_network,
+        value_network,
+        *,
+        penalty: Penalty | str = "count",
+        total_steps: int,
+        **kwargs,
+    ) -> None:
+        super().__init__(actor_network, qvalue_network, value_network, **kwargs)
+        if total_steps <= 0:
+            raise ValueError(f"total_steps must be positive, got {total_steps}")
+        self.penalty = make_penalty(penalty) if isinstance(penalty, str) else penalty
+        self.total_steps = int(total_steps)
+        self.register_buffer("schedule_step", torch.zeros((), dtype=torch.long))
+
+    @property
+    def alpha(self) -> float:
+        """alpha_t at the current ``schedule_step``."""
+        progress = min(1.0, int(self.schedule_step) / self.total_steps)
+        return self.penalty.alpha_0 * (1.0 - progress)
+
+    def _set_in_keys(self) -> None:
+        super()._set_in_keys()
+        if self.penalty.requires_count:
+            self._in_keys = sorted({*self._in_keys, self.tensor_keys.visit_count}, key=str)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self._in_keys = None
+
+    @property
+    def _needs_next_value_grad(self) -> bool:
+        return self.penalty.requires_value_grad
+
+    def _value_shift(
+        self, tensordict: TensorDictBase, next_value: Tensor, next_value_grad: Tensor | None
+    ) -> Tensor:
+        count = None
+        if self.penalty.requires_count:
+            count = tensordict.get(self.tensor_keys.visit_count).reshape(next_value.shape)
+        inputs = PenaltyInputs(count=count, next_value=next_value, next_value_grad=next_value_grad)
+        with torch.no_grad():
+            return (self.alpha * self.penalty(inputs)).detach()
+
+    def _output(
+        self,
+        loss_actor: Tensor,
+        loss_qvalue: Tensor,
+        loss_value: Tensor,
+        log_prob: Tensor,
+        shift: Tensor | None,
+        tensordict: TensorDictBase,
+    ) -> TensorDictBase:
+        out = super()._output(loss_actor, loss_qvalue, loss_value, log_prob, shift, tensordict)
+        if self.reduction == "none":
+            out.set("penalty", shift)
+        else:
+            out.set("penalty", shift.mean())
+            out.set("alpha", torch.tensor(self.alpha))
+        if self.training and torch.is_grad_enabled():
+            self.schedule_step += 1
+        return out
