@@ -88,7 +88,13 @@ class DiSAIQLLoss(FusedIQLLoss):
     ) -> Tensor:
         count = None
         if self.penalty.requires_count:
-            count = tensordict.get(self.tensor_keys.visit_count).reshape(next_value.shape)
+            count = tensordict.get(self.tensor_keys.visit_count, None)
+            if count is None:
+                raise KeyError(
+                    f"penalty {type(self.penalty).__name__} needs visitation counts at key "
+                    f"{self.tensor_keys.visit_count!r}: add VisitCountTransform to the buffer"
+                )
+            count = count.reshape(next_value.shape)
         inputs = PenaltyInputs(count=count, next_value=next_value, next_value_grad=next_value_grad)
         with torch.no_grad():
             return (self.alpha * self.penalty(inputs)).detach()

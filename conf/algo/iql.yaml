@@ -1,0 +1,18 @@
+# Implicit Q-learning (DESIGN.md 4.2): expectile 0.7, inverse temperature 3, Adam 1e-4.
+defaults:
+  - iql_schema
+  - _self_
+
+name: iql
+hidden_sizes: [256, 256]
+lr_actor: 1.0e-4
+lr_qvalue: 1.0e-4
+lr_value: 1.0e-4
+gamma: 0.99
+tau: 0.005
+num_qvalue_nets: 2
+loss_function: l2
+expectile: 0.7
+temperature: 3.0
+total_steps: 60000
+batch_size: 256

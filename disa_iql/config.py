@@ -1,0 +1,145 @@
+"""Structured (typed) Hydra configs for the ``algo`` and ``penalty`` config groups.
+
+The YAML files in ``conf/algo/`` and ``conf/penalty/`` extend these schemas (their defaults
+lists name ``<name>_schema``), so Hydra type-checks overrides such as ``algo.expectile=0.9``.
+Importing this module registers the schemas in Hydra's ``ConfigStore``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class AlgoConfig:
+    """Fields shared by every algorithm. Learning rates are Adam's, per network."""
+
+    name: str = "???"
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    lr_actor: float = 1e-4
+    total_steps: int = 60_000  # gradient steps of the run (T_max of DiSA's schedule)
+    batch_size: int = 256
+
+
+@dataclass
+class BCConfig(AlgoConfig):
+    name: str = "bc"
+
+
+@dataclass
+class CriticConfig(AlgoConfig):
+    """Fields of the actor-critic algorithms."""
+
+    lr_qvalue: float = 1e-4
+    gamma: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target Q networks
+    num_qvalue_nets: int = 2
+    loss_function: str = "l2"
+
+
+@dataclass
+class CQLConfig(CriticConfig):
+    name: str = "cql"
+    lr_actor: float = 3e-4
+    lr_qvalue: float = 3e-4
+    lr_alpha: float = 3e-4
+    min_q_weight: float = 0.5  # conservative weight
+    num_random: int = 50  # sampled actions per state and per source
+    temperature: float = 1.0
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+
+
+@dataclass
+class IQLConfig(CriticConfig):
+    name: str = "iql"
+    lr_value: float = 1e-4
+    expectile: float = 0.7
+    temperature: float = 3.0  # inverse temperature beta; exp-advantage clipped at 100
+
+
+@dataclass
+class DiSAIQLConfig(IQLConfig):
+    name: str = "disa_iql"
+
+
+@dataclass
+class PenaltyConfig:
+    """``name`` selects the registered penalty; the other fields are its keyword arguments."""
+
+    name: str = "???"
+    alpha_0: float = 0.1
+
+
+@dataclass
+class NonePenaltyConfig(PenaltyConfig):
+    name: str = "none"
+    alpha_0: float = 0.0
+
+
+@dataclass
+class CountPenaltyConfig(PenaltyConfig):
+    name: str = "count"
+    alpha_0: float = 0.1
+    num_states: float = 1e6
+    log1p: bool = False
+
+
+@dataclass
+class TVPenaltyConfig(PenaltyConfig):
+    name: str = "tv"
+    alpha_0: float = 1.0
+    c: float = 0.5
+
+
+@dataclass
+class KLPenaltyConfig(PenaltyConfig):
+    name: str = "kl"
+    alpha_0: float = 1.0
+    c: float = 0.1
+    rho_max: float = 1.0
+
+
+@dataclass
+class Chi2PenaltyConfig(PenaltyConfig):
+    name: str = "chi2"
+    alpha_0: float = 1.0
+    c: float = 0.1
+    rho_max: float = 1.0
+
+
+@dataclass
+class WassersteinPenaltyConfig(PenaltyConfig):
+    name: str = "wasserstein"
+    alpha_0: float = 1.0
+    c: float = 0.05
+
+
+ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
+    "bc": BCConfig,
+    "cql": CQLConfig,
+    "iql": IQLConfig,
+    "disa_iql": DiSAIQLConfig,
+}
+PENALTY_SCHEMAS: dict[str, type[PenaltyConfig]] = {
+    "none": NonePenaltyConfig,
+    "count": CountPenaltyConfig,
+    "tv": TVPenaltyConfig,
+    "kl": KLPenaltyConfig,
+    "chi2": Chi2PenaltyConfig,
+    "wasserstein": WassersteinPenaltyConfig,
+}
+
+
+def register_configs() -> None:
+    """Store every schema as ``algo/<name>_schema`` and ``penalty/<name>_schema``."""
+    cs = ConfigStore.instance()
+    for name, node in ALGO_SCHEMAS.items():
+        cs.store(group="algo", name=f"{name}_schema", node=node)
+    for name, node in PENALTY_SCHEMAS.items():
+        cs.store(group="penalty", name=f"{name}_schema", node=node)
+
+
+register_configs()
