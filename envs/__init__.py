@@ -1,7 +1,7 @@
 """Soft snake simulator: batched TorchRL env, physics, goal regions, gymnasium wrapper."""
 
-from envs.gym_wrapper import GYM_ID, register_gym_env
 from envs.goals import GOAL_REGIONS, sample_goals
+from envs.gym_wrapper import GYM_ID, register_gym_env
 from envs.params import SnakeParams
 from envs.soft_snake import ACTION_MODES, SoftSnakeEnv, bearing_error, goal_reward
 

@@ -26,7 +26,9 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.manual_seed(args.seed)
     env = SoftSnakeEnv(args.n_goals, goal_region=args.goal_region, seed=args.seed)
-    goals = sample_goals(args.n_goals, args.goal_region, generator=torch.Generator().manual_seed(args.seed))
+    goals = sample_goals(
+        args.n_goals, args.goal_region, generator=torch.Generator().manual_seed(args.seed)
+    )
     start = time.perf_counter()
     ep = run_episodes(env, ScriptedController(env), goals)
     elapsed = time.perf_counter() - start

@@ -70,7 +70,12 @@ class NumpySnake:
         u = self.com_vel + self._i0((normal * theta_t[:, None]).T).T
         u_n = (u * normal).sum(-1, keepdims=True)
         u_s = (u * tangent).sum(-1, keepdims=True)
-        force = -p.density * p.h * p.gravity * (p.mu_transverse * u_n * normal + p.mu_forward * u_s * tangent)
+        force = (
+            -p.density
+            * p.h
+            * p.gravity
+            * (p.mu_transverse * u_n * normal + p.mu_forward * u_s * tangent)
+        )
         com_acc = force.sum(0) / (p.density * p.length)
         shape_acc = -tangent * theta_t[:, None] ** 2 + normal * self._i0(kappa_tt)[:, None]
         r_dd0 = self._i0(shape_acc.T).T
@@ -80,7 +85,7 @@ class NumpySnake:
         return com_acc, heading_acc
 
     def step(self, b: np.ndarray, c: float) -> dict:
-        """One RL step (up to ``n_substeps`` substeps) with biases ``b`` [4] (1/m) and direction c."""
+        """One RL step (up to ``n_substeps`` substeps): biases ``b`` [4] (1/m), direction c."""
         p = self.p
         b = np.asarray(b, dtype=np.float64)
         t, success, n_sub = 0.0, False, 0

@@ -75,4 +75,3 @@ class SnakeParams:
         n = self.n_elements
         upper = np.triu(np.ones((n, n)))  # upper[j, i] = 1 if j <= i
         return self.h * (upper - upper.mean(axis=1, keepdims=True))
-

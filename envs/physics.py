@@ -101,34 +101,30 @@ class SnakeDynamics:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """COM acceleration [B, 2] (m/s^2) and heading acceleration [B] (rad/s^2)."""
         p = self.p
-        theta = state.heading[:, None] + i0_kappa
-        cos, sin = torch.cos(theta), torch.sin(theta)  # tangent (cos, sin), normal (-sin, cos)
-        theta_t = state.heading_rate[:, None] + i0_kappa_t
-        spin2 = theta_t * theta_t
-        fields = torch.stack(
-            (
-                cos,
-                sin,
-                -sin * theta_t,
-                cos * theta_t,
-                -cos * spin2 - sin * i0_kappa_tt,
-                -sin * spin2 + cos * i0_kappa_tt,
-            )
-        )  # [6, B, N]
-        rx, ry, vx, vy, ax, ay = fields @ self.i0  # r, shape velocity, shape acceleration
-        ux = vx + state.com_vel[:, 0:1]
-        uy = vy + state.com_vel[:, 1:2]
-        u_n = uy * cos - ux * sin
-        u_s = ux * cos + uy * sin
-        # f = -rho h g (mu_t u_n n^ + mu_f u_s s^)
-        gn = (-self.friction_scale * p.mu_transverse) * u_n
-        gs = (-self.friction_scale * p.mu_forward) * u_s
-        fx = gs * cos - gn * sin
-        fy = gs * sin + gn * cos
+        theta = i0_kappa + state.heading[:, None]
+        theta_t = i0_kappa_t + state.heading_rate[:, None]
+        # fields = [cos, sin, -sin theta_t, cos theta_t, shape-acceleration x, y], written in
+        # place (this is the hot loop: fewer temporaries and copies than torch.stack)
+        fields = theta.new_empty((6, *theta.shape))
+        cos, sin = torch.cos(theta, out=fields[0]), torch.sin(theta, out=fields[1])
+        torch.mul(sin, theta_t, out=fields[2]).neg_()
+        torch.mul(cos, theta_t, out=fields[3])
+        spin2 = theta_t.square_()  # theta_t is not needed any more
+        torch.mul(cos, spin2, out=fields[4]).addcmul_(sin, i0_kappa_tt).neg_()
+        torch.mul(cos, i0_kappa_tt, out=fields[5]).addcmul_(sin, spin2, value=-1.0)
+        # r, shape velocity I0[n^ theta_t], shape acceleration I0[-s^ theta_t^2 + n^ I0[kappa_tt]]
+        rx, ry, ux, uy, ax, ay = (fields @ self.i0).unbind(0)
+        ux += state.com_vel[:, 0:1]
+        uy += state.com_vel[:, 1:2]
+        # f = -rho h g (mu_t u_n n^ + mu_f u_s s^), n^ = (-sin, cos), s^ = (cos, sin)
+        gn = (uy * cos).sub_(ux * sin).mul_(-self.friction_scale * p.mu_transverse)
+        gs = (ux * cos).add_(uy * sin).mul_(-self.friction_scale * p.mu_forward)
+        fx = (gs * cos).sub_(gn * sin)
+        fy = (gs * sin).add_(gn * cos)
         com_acc = torch.stack((fx.sum(-1), fy.sum(-1)), -1) / (p.density * p.length)
-        torque = (rx * fy - ry * fx).sum(-1) / (p.density * p.h)
-        inertial = (rx * ay - ry * ax).sum(-1)
-        heading_acc = (torque - inertial) / (rx * rx + ry * ry).sum(-1)
+        torque = (rx * fy).sub_(ry * fx).sum(-1) / (p.density * p.h)
+        inertial = (rx * ay).sub_(ry * ax).sum(-1)
+        heading_acc = (torque - inertial) / (rx * rx).add_(ry * ry).sum(-1)
         return com_acc, heading_acc
 
     def step(

@@ -12,8 +12,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.goals import check_goal_region, sample_goals
-from envs.physics import Actuation, SnakeDynamics, SnakeState
 from envs.params import SnakeParams
+from envs.physics import Actuation, SnakeDynamics, SnakeState
 
 ActionMode = Literal["paper", "two_bias"]
 ACTION_MODES: tuple[str, ...] = ("paper", "two_bias")
@@ -227,7 +227,7 @@ class SoftSnakeEnv(EnvBase):
     def _check_goal(self, goal: torch.Tensor) -> torch.Tensor:
         if goal.shape != (self.n_envs, 2):
             raise ValueError(
-                f"goal must have shape [B, 2] = [{self.n_envs}, 2] (metres), got {tuple(goal.shape)}"
+                f"goal must have shape [B, 2] = [{self.n_envs}, 2] (m), got {tuple(goal.shape)}"
             )
         goal = goal.to(device=self.device, dtype=self.float_dtype)
         if not bool(torch.isfinite(goal).all()):
@@ -235,7 +235,9 @@ class SoftSnakeEnv(EnvBase):
         return goal
 
     # ------------------------------------------------------------------ step
-    def decode_action(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def decode_action(
+        self, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Channel biases [B, 4] (1/m), biases in observation units and direction [B] (+-1).
 
         The action is validated (shape, finite values) and clipped to the spec's bounds.
@@ -276,9 +278,7 @@ class SoftSnakeEnv(EnvBase):
         truncated = (self._step_count >= self.max_steps) & ~self._success
         out = self._observe()
         delta = self._goal - self._state.com
-        reward = goal_reward(
-            delta.norm(dim=-1), self._dist0, out["observation"][:, 2], success
-        )
+        reward = goal_reward(delta.norm(dim=-1), self._dist0, out["observation"][:, 2], success)
         out.update(
             {
                 "reward": reward[:, None],
