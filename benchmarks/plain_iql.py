@@ -15,7 +15,11 @@ from torch.nn import functional as F
 
 def _mlp(inp: int, out: int, hidden: int = 256) -> nn.Sequential:
     return nn.Sequential(
-        nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out)
+        nn.Linear(inp, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, out),
     )
 
 

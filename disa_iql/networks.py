@@ -37,9 +37,7 @@ def _mlp(out_features: int, hidden_sizes: Sequence[int]) -> MLP:
     return MLP(out_features=out_features, num_cells=list(hidden_sizes), activation_class=nn.ReLU)
 
 
-def make_actor(
-    obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None
-) -> ProbabilisticActor:
+def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> ProbabilisticActor:
     """TanhNormal actor; the scale is ``biased_softplus_1.0`` floored at ``cfg.scale_lb``.
 
     ``obs_dim`` is inferred lazily by ``MLP``; it is taken here to build the layers eagerly.
@@ -82,7 +80,9 @@ def make_value(obs_dim: int, cfg: NetworkConfig | None = None) -> ValueOperator:
     """V(s) MLP, writes ``state_value`` [B, 1]."""
     cfg = cfg or NetworkConfig()
     net = MLP(
-        in_features=obs_dim, out_features=1, num_cells=list(cfg.hidden_sizes),
+        in_features=obs_dim,
+        out_features=1,
+        num_cells=list(cfg.hidden_sizes),
         activation_class=nn.ReLU,
     )
     return ValueOperator(net, in_keys=[OBS_KEY], out_keys=["state_value"])

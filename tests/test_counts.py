@@ -14,7 +14,9 @@ def _trajectories(episodes: int, steps: int, obs: int = 11, act: int = 5, seed: 
     g = torch.Generator().manual_seed(seed)
     start = torch.randn(episodes, 1, obs, generator=g)
     observation = start + 0.1 * torch.randn(episodes, steps, obs, generator=g).cumsum(1)
-    action = torch.tanh(observation[..., :act] + 0.3 * torch.randn(episodes, steps, act, generator=g))
+    action = torch.tanh(
+        observation[..., :act] + 0.3 * torch.randn(episodes, steps, act, generator=g)
+    )
     return observation.reshape(-1, obs), action.reshape(-1, act)
 
 

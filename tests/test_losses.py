@@ -15,20 +15,25 @@ from disa_iql.penalties import CountPenalty, Penalty, PenaltyInputs, register_pe
 TERMS = ("loss_actor", "loss_qvalue", "loss_value", "entropy")
 
 
-def _assert_same(a, b):
+def _assert_same(a, b, exact: bool = True):
+    """Same loss terms and gradients: bitwise, or to float32 rounding if not ``exact``."""
     (out_a, grads_a), (out_b, grads_b) = a, b
+    tol = {"rtol": 0, "atol": 0} if exact else {"rtol": 1e-5, "atol": 1e-7}
     for key in TERMS:
-        assert torch.equal(out_a[key], out_b[key]), key
+        torch.testing.assert_close(out_a[key], out_b[key], **tol, msg=key)
     assert grads_a.keys() == grads_b.keys() and grads_a
     for key in grads_a:
-        assert torch.equal(grads_a[key], grads_b[key]), key
+        torch.testing.assert_close(grads_a[key], grads_b[key], **tol, msg=key)
 
 
 @pytest.mark.parametrize("num_q", [1, 2, 3])
 def test_fused_iql_equals_torchrl_iql(num_q):
+    """Bitwise for ensembles; with one Q net the fused [target | online] vmap of 2 members
+    rounds differently from TorchRL's single-member call (float32 level)."""
     nets, batch = make_nets(), make_batch()
     ref = losses_and_grads(build(IQLLoss, nets, num_qvalue_nets=num_q), batch)
-    _assert_same(ref, losses_and_grads(build(FusedIQLLoss, nets, num_qvalue_nets=num_q), batch))
+    fused = losses_and_grads(build(FusedIQLLoss, nets, num_qvalue_nets=num_q), batch)
+    _assert_same(ref, fused, exact=num_q > 1)
 
 
 @pytest.mark.parametrize("how", ["none", "alpha0"])
@@ -36,7 +41,9 @@ def test_disa_without_penalty_is_exactly_iql(how):
     nets, batch = make_nets(), make_batch()
     penalty = "none" if how == "none" else CountPenalty(alpha_0=0.0)
     disa = build(DiSAIQLLoss, nets, penalty=penalty, total_steps=10)
-    _assert_same(losses_and_grads(build(IQLLoss, nets), batch), losses_and_grads(disa, batch))
+    disa_out = losses_and_grads(disa, batch)
+    _assert_same(losses_and_grads(build(IQLLoss, nets), batch), disa_out)  # TorchRL's IQL
+    _assert_same(losses_and_grads(build(FusedIQLLoss, nets), batch), disa_out)  # ours
 
 
 def _ensemble_q(loss, batch):
@@ -119,9 +126,7 @@ def test_penalty_reaches_no_network_gradient(kind):
     (p,) = spy.outputs
     assert out["penalty"].abs() > 0 and not p.requires_grad
     # Same weights, the same numbers injected as a constant: identical losses and gradients.
-    constant = build(
-        DiSAIQLLoss, nets, penalty=_Constant(p.detach().clone(), 0.5), total_steps=10
-    )
+    constant = build(DiSAIQLLoss, nets, penalty=_Constant(p.detach().clone(), 0.5), total_steps=10)
     c_out, c_grads = losses_and_grads(constant, batch)
     for key in TERMS:
         torch.testing.assert_close(out[key], c_out[key], rtol=0, atol=0)

@@ -7,7 +7,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from torch import Tensor
 from torchrl.objectives import IQLLoss
-from torchrl.objectives.utils import distance_loss
+from torchrl.objectives.utils import _vmap_func, distance_loss
 
 from disa_iql.losses.checks import check_finite
 
@@ -71,25 +71,39 @@ class FusedIQLLoss(IQLLoss):
         grads = torch.autograd.grad(next_value.sum(), inputs)
         return next_value.detach(), torch.cat(grads, dim=-1)
 
+    def _make_vmap(self) -> None:
+        super()._make_vmap()
+        self._vmap_qvalue_ensemble = _vmap_func(
+            self.qvalue_network,
+            (None, 0),
+            randomness=self.vmap_randomness,
+            pseudo_vmap=self.deactivate_vmap,
+        )
+
+    def _target_and_online_q_params(self) -> TensorDictBase:
+        """Target then online Q parameters stacked along the ensemble dim, ``[2E, ...]``."""
+        target, online = self.target_qvalue_network_params, self.qvalue_network_params
+        if online.ndim == 0:
+            target, online = target.unsqueeze(0), online.unsqueeze(0)
+        return torch.cat([target, online], 0)
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         check_finite(tensordict, self._checked_keys())
         keys = self.tensor_keys
 
-        with self.actor_network_params.to_module(
-            self.actor_network, preserve_module_state=False
-        ):
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             dist = self.actor_network.get_dist(tensordict)
         log_prob = dist.log_prob(tensordict.get(keys.action))
 
+        # Target and online Q ensembles in one vmapped call: [2E, B, 1] -> target | online.
         td_q = tensordict.select(*self.qvalue_network.in_keys, strict=False)
-        target_q = self._vmap_qvalue_networkN0(td_q, self.target_qvalue_network_params)
-        min_q = target_q.get(keys.state_action_value).min(0)[0].squeeze(-1)
+        q_all = self._vmap_qvalue_ensemble(td_q, self._target_and_online_q_params())
+        target_q, pred_val = q_all.get(keys.state_action_value).squeeze(-1).chunk(2, dim=0)
+        min_q = target_q.min(0)[0]
 
         td_v = tensordict.select(*self.value_network.in_keys, strict=False)
-        with self.value_network_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
+        with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(td_v)
         value = td_v.get(keys.value).squeeze(-1)
 
@@ -110,8 +124,6 @@ class FusedIQLLoss(IQLLoss):
         target_value = self.value_estimator.value_estimate(
             tensordict, next_value=next_value
         ).squeeze(-1)
-        pred = self._vmap_qvalue_networkN0(td_q, self.qvalue_network_params)
-        pred_val = pred.get(keys.state_action_value).squeeze(-1)
         loss_qvalue = distance_loss(
             pred_val, target_value.expand_as(pred_val), loss_function=self.loss_function
         ).sum(0)

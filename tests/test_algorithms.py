@@ -1,0 +1,61 @@
+"""Algorithm registry: every name builds a working loss, optimiser, updater and policy."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from loss_batches import make_batch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.objectives import BCLoss, CQLLoss, IQLLoss
+
+from disa_iql.algorithms import ALGORITHM_REGISTRY, make_algorithm
+from disa_iql.config import ALGO_SCHEMAS
+from disa_iql.losses import DiSAIQLLoss
+
+
+def _cfg(name: str, **overrides):
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS[name]))
+    cfg.update(hidden_sizes=[32, 32], **overrides)
+    return cfg
+
+
+@pytest.mark.parametrize(
+    ("name", "loss_type"),
+    [("bc", BCLoss), ("cql", CQLLoss), ("iql", IQLLoss), ("disa_iql", DiSAIQLLoss)],
+)
+def test_every_algorithm_takes_a_gradient_step(name, loss_type):
+    overrides = {"num_random": 4} if name == "cql" else {}
+    algo = make_algorithm(_cfg(name, **overrides), 7, 3, {"name": "kl", "alpha_0": 0.5})
+    assert isinstance(algo.loss, loss_type)
+    batch = make_batch(batch=16, obs=7, act=3)  # two_bias mode: obs 7-D, action 3-D
+    before = [p.detach().clone() for p in algo.loss.parameters()]
+    out = algo.update(batch)
+    assert all(torch.isfinite(v).all() for v in out.values())
+    assert any(not torch.equal(b, p) for b, p in zip(before, algo.loss.parameters(), strict=True))
+    assert (algo.target_updater is None) == (name == "bc")
+
+
+def test_disa_uses_penalty_config_and_total_steps():
+    algo = make_algorithm(_cfg("disa_iql", total_steps=123), 7, 3, {"name": "tv", "c": 2.0})
+    assert algo.loss.total_steps == 123 and algo.loss.penalty.c == 2.0
+
+
+def test_evaluation_policy_is_deterministic_and_in_bounds():
+    algo = make_algorithm(_cfg("iql"), 7, 3)
+    td = TensorDict({"observation": torch.randn(64, 7)}, [64])
+    a1, a2 = algo.policy(td.clone())["action"], algo.policy(td.clone())["action"]
+    assert torch.equal(a1, a2) and a1.abs().max() <= 1
+    assert not a1.requires_grad
+
+
+def test_optimiser_groups_carry_config_learning_rates():
+    algo = make_algorithm(_cfg("iql", lr_actor=1e-3, lr_value=2e-3), 7, 3)
+    lrs = {g["name"]: g["lr"] for g in algo.optimizer.param_groups}
+    assert lrs == {"actor": 1e-3, "qvalue": 1e-4, "value": 2e-3}
+
+
+def test_unknown_algorithm_lists_valid_names():
+    with pytest.raises(KeyError, match="bc, cql, disa_iql, iql"):
+        make_algorithm({"name": "td3"}, 7, 3)
+    assert set(ALGORITHM_REGISTRY) >= {"bc", "cql", "iql", "disa_iql"}
