@@ -33,23 +33,20 @@ def action_spec(act_dim: int) -> Bounded:
     return Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
 
 
-def _mlp(out_features: int, hidden_sizes: Sequence[int]) -> MLP:
-    return MLP(out_features=out_features, num_cells=list(hidden_sizes), activation_class=nn.ReLU)
+def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int]) -> MLP:
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(hidden_sizes),
+        activation_class=nn.ReLU,
+    )
 
 
 def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> ProbabilisticActor:
-    """TanhNormal actor; the scale is ``biased_softplus_1.0`` floored at ``cfg.scale_lb``.
-
-    ``obs_dim`` is inferred lazily by ``MLP``; it is taken here to build the layers eagerly.
-    """
+    """TanhNormal actor on [-1, 1]; scale ``biased_softplus_1.0`` floored at ``cfg.scale_lb``."""
     cfg = cfg or NetworkConfig()
     net = nn.Sequential(
-        MLP(
-            in_features=obs_dim,
-            out_features=2 * act_dim,
-            num_cells=list(cfg.hidden_sizes),
-            activation_class=nn.ReLU,
-        ),
+        _mlp(obs_dim, 2 * act_dim, cfg.hidden_sizes),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=cfg.scale_lb),
     )
     module = TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"])
@@ -67,22 +64,12 @@ def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> 
 def make_qvalue(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> ValueOperator:
     """Q(s, a) MLP on ``cat([observation, action])``, writes ``state_action_value`` [B, 1]."""
     cfg = cfg or NetworkConfig()
-    net = MLP(
-        in_features=obs_dim + act_dim,
-        out_features=1,
-        num_cells=list(cfg.hidden_sizes),
-        activation_class=nn.ReLU,
-    )
+    net = _mlp(obs_dim + act_dim, 1, cfg.hidden_sizes)
     return ValueOperator(net, in_keys=[OBS_KEY, ACTION_KEY], out_keys=["state_action_value"])
 
 
 def make_value(obs_dim: int, cfg: NetworkConfig | None = None) -> ValueOperator:
     """V(s) MLP, writes ``state_value`` [B, 1]."""
     cfg = cfg or NetworkConfig()
-    net = MLP(
-        in_features=obs_dim,
-        out_features=1,
-        num_cells=list(cfg.hidden_sizes),
-        activation_class=nn.ReLU,
-    )
+    net = _mlp(obs_dim, 1, cfg.hidden_sizes)
     return ValueOperator(net, in_keys=[OBS_KEY], out_keys=["state_value"])
