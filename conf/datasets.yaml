@@ -1,0 +1,29 @@
+# Offline datasets (DESIGN.md 3): python -m disa_iql.data generate [dataset=in_dist|ood] ...
+# One run writes one dataset to ${out_dir}/${dataset.name}; `make datasets` runs both
+# (Hydra multirun over the dataset group). Without a trained behaviour checkpoint, use
+# behavior_source=scripted (the scripted controller).
+defaults:
+  - dataset: in_dist
+  - behavior_source: checkpoint   # its options fill the `behavior` node
+  - _self_
+
+out_dir: data
+seed: 0
+num_envs: 1024          # batched env slots; the data depends on (seed, num_envs)
+chunk_transitions: 262144  # rows buffered in memory before a chunk is written
+threads: 1              # torch intra-op threads (one is robust on a shared 2-core machine)
+overwrite: false        # replace an existing dataset at the output path
+progress: true
+noise:                  # exploration noise, normalised action units ([-1, 1])
+  std: 0.1              # Gaussian std
+  epsilon: 0.0          # share of uniformly random actions
+
+hydra:
+  run:
+    dir: outputs/datasets/${dataset.name}_${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/datasets/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${dataset.name}
+  job:
+    name: datasets
+    chdir: false
