@@ -1,0 +1,1 @@
+"""Behaviour policy: online SAC with back-stepping experience replay (BER)."""

@@ -1,0 +1,65 @@
+"""``python -m disa_iql.behavior``: train the behaviour policy (Hydra app, conf/train_behavior.yaml).
+
+Examples::
+
+    python -m disa_iql.behavior                       # SAC + BER, seed 0
+    python -m disa_iql.behavior behavior=sac          # plain SAC baseline, same budget
+    python -m disa_iql.behavior behavior.total_env_steps=20000 behavior.eval_goals=50
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers.wandb import WandbLogger
+
+from disa_iql.behavior.config import BehaviorConfig, register_behavior_configs
+from disa_iql.behavior.sac import train_behavior
+from disa_iql.runinfo import code_version, write_json
+
+register_behavior_configs()
+
+
+def _logger(cfg: DictConfig, run_dir: Path) -> WandbLogger | None:
+    if cfg.logger.wandb == "disabled":
+        return None
+    return WandbLogger(
+        exp_name=f"{cfg.behavior.name}_seed{cfg.seed}",
+        offline=cfg.logger.wandb == "offline",
+        save_dir=str(run_dir),
+        project=cfg.logger.project,
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
+
+
+@hydra.main(version_base="1.3", config_path="../../conf", config_name="train_behavior")
+def main(cfg: DictConfig) -> None:
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    torch.set_num_threads(cfg.threads)
+    write_json(run_dir / "config.json", OmegaConf.to_container(cfg, resolve=True))
+    write_json(run_dir / "code_version.json", {"code_version": code_version()})
+    behavior: BehaviorConfig = OmegaConf.to_object(cfg.behavior)
+    logger = _logger(cfg, run_dir)
+    summary = train_behavior(behavior, run_dir, cfg.seed, logger)
+    write_json(run_dir / "summary.json", {k: v for k, v in summary.items() if k != "evaluations"})
+    if cfg.export_dir:
+        export = Path(cfg.export_dir)
+        export.mkdir(parents=True, exist_ok=True)
+        for name in ("policy.pt", "policy.json"):
+            shutil.copy2(run_dir / "best" / name, export / name)
+    print(f"\nbehaviour policy {behavior.name} (seed {cfg.seed}) in {run_dir}")
+    print(f"  best success rate   {summary['best_success_rate']:.3f} on {behavior.eval_goals} goals")
+    print(f"  env steps           {summary['env_steps']:,}")
+    print(f"  gradient steps      {summary['grad_steps']:,}")
+    print(f"  wall time           {summary['wall_min']:.1f} min")
+    if cfg.export_dir:
+        print(f"  exported best to    {cfg.export_dir}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""Behaviour-policy checkpoints: actor weights (``policy.pt``) + ``policy.json``, no pickle.
+
+Weights are loaded with ``torch.load(weights_only=True)``; the architecture comes from the
+JSON file, so loading never executes code from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from disa_iql.networks import NetworkConfig, make_actor
+from envs.action_scaling import unit_to_action
+from envs.soft_snake import SoftSnakeEnv
+
+FORMAT = "disa-iql-behavior-v1"
+WEIGHTS, META = "policy.pt", "policy.json"
+
+
+class UnitActionPolicy:
+    """Wrap an actor acting in [-1, 1]^A into a policy writing ``action`` in env units.
+
+    ``deterministic`` uses the distribution's deterministic sample (tanh of the mean).
+    """
+
+    def __init__(
+        self, actor: nn.Module, low: torch.Tensor, high: torch.Tensor, deterministic: bool = True
+    ) -> None:
+        self.actor, self.low, self.high = actor, low, high
+        self.exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+
+    @torch.no_grad()
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(self.exploration):
+            unit = self.actor(td.select("observation")).get("action")
+        td.set("action", unit_to_action(unit, self.low, self.high))
+        return td
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save_policy(directory: str | Path, actor: nn.Module, meta: dict[str, Any]) -> Path:
+    """Write ``policy.pt`` and ``policy.json`` atomically into ``directory``; return it."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
+    _atomic_write(directory / WEIGHTS, lambda p: torch.save(state, p))
+    meta = {"format": FORMAT, **meta}
+    _atomic_write(directory / META, lambda p: p.write_text(json.dumps(meta, indent=2)))
+    return directory
+
+
+def checkpoint_sha256(directory: str | Path) -> str:
+    """SHA-256 of the weights file (identifies the behaviour policy in dataset metadata)."""
+    return hashlib.sha256((Path(directory) / WEIGHTS).read_bytes()).hexdigest()
+
+
+def load_behavior_policy(
+    directory: str | Path, device: torch.device | str = "cpu", deterministic: bool = True
+) -> tuple[UnitActionPolicy, dict[str, Any]]:
+    """Load a behaviour checkpoint as a policy ``td -> td`` with ``action`` in env units."""
+    directory = Path(directory)
+    meta_path, weights_path = directory / META, directory / WEIGHTS
+    for path in (meta_path, weights_path):
+        if not path.exists():
+            raise FileNotFoundError(
+                f"behaviour checkpoint file {path} is missing; train one with `make behavior`"
+            )
+    meta = json.loads(meta_path.read_text())
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    net = NetworkConfig(hidden_sizes=tuple(meta["hidden_sizes"]), scale_lb=meta["scale_lb"])
+    actor = make_actor(meta["obs_dim"], meta["act_dim"], net)
+    actor.load_state_dict(torch.load(weights_path, map_location="cpu", weights_only=True))
+    actor = actor.to(device).eval()
+    spec = SoftSnakeEnv(1, **meta["env"]).action_spec.space
+    policy = UnitActionPolicy(
+        actor, spec.low[0].to(device), spec.high[0].to(device), deterministic=deterministic
+    )
+    return policy, meta

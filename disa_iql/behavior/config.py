@@ -1,0 +1,71 @@
+"""Structured config of the behaviour-policy trainer (Hydra group ``behavior``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class BERConfig:
+    """Back-stepping experience replay.
+
+    ``share_start``: share of each batch drawn from the back-stepping buffer at the start,
+    decaying linearly to 0 over ``decay_env_steps``; ``k_filter``: reversal-error threshold K.
+    """
+
+    enabled: bool = True
+    share_start: float = 0.5
+    decay_env_steps: int = 400_000
+    k_filter: float = 0.5
+    min_start_distance: float = 0.1
+
+
+@dataclass
+class BehaviorConfig:
+    """Online SAC (+ BER) on the batched SoftSnakeEnv, goal region ``full``, paper mode."""
+
+    name: str = "sac_ber"
+    n_envs: int = 32
+    total_env_steps: int = 1_000_000
+    time_budget_min: float = 110.0
+    warmup_env_steps: int = 10_000
+    updates_per_iteration: int = 16
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    scale_lb: float = 0.1
+    alpha_init: float = 0.2
+    eval_every_env_steps: int = 25_000
+    eval_goals: int = 500
+    stop_at_success: float = 1.01
+    ber: BERConfig = field(default_factory=BERConfig)
+
+
+@dataclass
+class BehaviorLoggerConfig:
+    """wandb mode: ``offline`` (default, no account), ``online`` or ``disabled``; CSV always."""
+
+    wandb: str = "offline"
+    project: str = "disa-iql-behavior"
+
+
+@dataclass
+class BehaviorAppConfig:
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    logger: BehaviorLoggerConfig = field(default_factory=BehaviorLoggerConfig)
+    seed: int = 0
+    threads: int = 1
+    device: str = "cpu"
+    export_dir: str | None = None
+
+
+def register_behavior_configs() -> None:
+    """Register the schemas so the YAMLs in conf/ are type-checked at composition."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_behavior_schema", node=BehaviorAppConfig)
+    cs.store(group="behavior", name="behavior_schema", node=BehaviorConfig)
