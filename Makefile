@@ -36,5 +36,13 @@ bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 demo: $(STAMP)  ## scripted controller on a few goals -> outputs/demo/
 	$(PY) -m envs.demo
 
+.PHONY: datasets data-info
+datasets: $(STAMP)  ## behaviour-policy rollouts -> data/in_dist, data/ood (ARGS=behavior_source=scripted ...)
+	$(PY) -m disa_iql.data generate --multirun dataset=in_dist,ood $(ARGS)
+
+data-info: $(STAMP)  ## summary + goal-coverage PNG of data/in_dist and data/ood
+	$(PY) -m disa_iql.data info data/in_dist
+	$(PY) -m disa_iql.data info data/ood
+
 clean:
 	rm -rf $(VENV) outputs multirun .pytest_cache .ruff_cache
