@@ -10,12 +10,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from tensordict import TensorDictBase
-
+from disa_iql.data.generate import Policy
 from envs.controllers import ScriptedController
 from envs.soft_snake import SoftSnakeEnv
 
-Policy = Callable[[TensorDictBase], TensorDictBase]
 #: env keyword arguments a checkpoint may fix (the dataset config sets goal_region, max_steps)
 CHECKPOINT_ENV_KEYS = ("action_mode", "radius_range")
 
