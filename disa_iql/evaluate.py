@@ -1,14 +1,27 @@
-"""Batched evaluation on a fixed goal set: 500 goals from seed 3407, deterministic policy."""
+"""Batched evaluation on a fixed goal set: 500 goals from seed 3407, deterministic policy.
+
+Also a CLI on a training checkpoint (writes ``metrics.json``, ``trajectories.npz`` and
+``trajectories.png`` next to it, or to ``--out``)::
+
+    python -m disa_iql.evaluate runs/train/ood/disa_iql_count_seed0/checkpoints/latest.pt
+    python -m disa_iql.evaluate CHECKPOINT --task ood --goals 500 --device cpu
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import argparse
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from disa_iql.runinfo import write_json
 from envs.goals import goal_half, sample_goals
+from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
 from envs.soft_snake import SoftSnakeEnv
 
@@ -32,7 +45,8 @@ class EvalResult:
 
 
 def episode_metrics(ep: EpisodeBatch, prefix: str = "") -> dict[str, float]:
-    """Success rate, average return (raw rewards), average steps (failures = max), final distance."""
+    """Success rate, average return (raw rewards), average steps (failures = max), final
+    distance (m), each averaged over the episodes."""
     return {
         f"{prefix}success_rate": ep.success.float().mean().item(),
         f"{prefix}average_return": ep.returns.double().mean().item(),
@@ -53,17 +67,93 @@ def evaluate_policy(
     max_steps: int = 150,
     per_half: bool = False,
     device: torch.device | str = "cpu",
+    goal_region: str = "full",
 ) -> EvalResult:
     """Run ``policy`` once on each evaluation goal, all in one batched env.
 
-    With ``per_half`` the metrics are also reported for goals in the left half (x < 0,
-    ``left_`` prefix) and the right half (``right_`` prefix).
+    The goals are the first ``n_goals`` of the fixed set of ``goal_region``. With
+    ``per_half`` the metrics are also reported for goals in the left half (x < 0, ``left_``
+    prefix: seen in an ``ood`` dataset) and the right half (``right_`` prefix: unseen).
     """
     env = SoftSnakeEnv(n_goals, action_mode=action_mode, max_steps=max_steps, device=device)
-    ep = run_episodes(env, policy, evaluation_goals(n_goals, seed).to(device))
+    goals = evaluation_goals(n_goals, seed, goal_region).to(device)
+    ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)
     if per_half:
         left = goal_half(ep.goals)
         metrics |= episode_metrics(_select(ep, left), "left_")
         metrics |= episode_metrics(_select(ep, ~left), "right_")
     return EvalResult(metrics, ep)
+
+
+def plot_trajectories(
+    path: str | Path, ep: EpisodeBatch, n_plot: int = 24, title: str = ""
+) -> Path:
+    """Figure of ``n_plot`` episodes spread over the goal set: body, COM path and goal with its
+    0.03 m success circle (green: reached, red: missed)."""
+    index = np.linspace(0, len(ep.goals) - 1, min(n_plot, len(ep.goals))).round().astype(int)
+    return save_rollouts_png(
+        path,
+        [ep.com[i].numpy() for i in index],
+        ep.goals[index].numpy(),
+        bodies=[ep.body[i].numpy() for i in index],
+        successes=ep.success[index].tolist(),
+        title=title,
+    )
+
+
+def save_evaluation(result: EvalResult, out_dir: str | Path, title: str = "") -> dict[str, Path]:
+    """Write ``metrics.json``, ``trajectories.npz`` (every episode) and ``trajectories.png``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    arrays = {k: v.numpy() for k, v in asdict(result.episodes).items()}
+    npz = out_dir / "trajectories.npz"
+    tmp = out_dir / "trajectories.tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(npz)
+    return {
+        "metrics": write_json(out_dir / "metrics.json", result.metrics),
+        "trajectories": npz,
+        "figure": plot_trajectories(out_dir / "trajectories.png", result.episodes, title=title),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, float]:
+    """CLI: evaluate a training checkpoint; prints and returns its metrics."""
+    from disa_iql.train.checkpoint import load_policy
+    from disa_iql.train.config import resolve_device
+
+    parser = argparse.ArgumentParser(prog="python -m disa_iql.evaluate", description=__doc__)
+    parser.add_argument("checkpoint", type=Path, help="a run's checkpoints/latest.pt")
+    parser.add_argument("--task", choices=["in_dist", "ood"], help="default: the run's task")
+    parser.add_argument("--goals", type=int, default=EVAL_GOALS, help="number of goals")
+    parser.add_argument("--max-steps", type=int, default=150)
+    parser.add_argument("--device", default="auto", help="auto, cpu or cuda")
+    parser.add_argument("--out", type=Path, help="default: <run dir>/eval_step<step>")
+    args = parser.parse_args(argv)
+    device = resolve_device(args.device)
+    policy, meta, step = load_policy(args.checkpoint, device)
+    task = meta.config["task"]
+    per_half = task["per_half"] if args.task is None else args.task == "ood"
+    start = time.perf_counter()
+    result = evaluate_policy(
+        policy,
+        action_mode=task["action_mode"],
+        n_goals=args.goals,
+        max_steps=args.max_steps,
+        per_half=per_half,
+        device=device,
+        goal_region=task["eval_goal_region"],
+    )
+    seconds = time.perf_counter() - start
+    out = args.out or args.checkpoint.resolve().parents[1] / f"eval_step{step}"
+    name = meta.config["algo"]["name"]
+    save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
+    print(f"{args.goals} episodes in {seconds:.1f} s on {device}; written to {out}")
+    for key, value in result.metrics.items():
+        print(f"  {key:24s} {value:.4f}")
+    return result.metrics
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,7 @@
+# wandb online (needs `wandb login` and network) plus CSV.
+defaults:
+  - logger_schema
+  - _self_
+
+wandb: online
+project: disa-iql

@@ -1,0 +1,11 @@
+# In-distribution task (Table I): goals from the full annulus, evaluated on the full annulus.
+defaults:
+  - task_schema
+  - _self_
+
+name: in_dist
+dataset: data/in_dist
+goal_region: full
+action_mode: paper
+eval_goal_region: full
+per_half: false

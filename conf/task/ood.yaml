@@ -1,0 +1,12 @@
+# Out-of-distribution task (Table II): data from the left half only (x < 0), evaluated on the
+# full annulus and per half (left = seen, right = unseen).
+defaults:
+  - task_schema
+  - _self_
+
+name: ood
+dataset: data/ood
+goal_region: left
+action_mode: paper
+eval_goal_region: full
+per_half: true

@@ -1,0 +1,231 @@
+"""Run setup and the Hydra entry point of offline training (config ``conf/train.yaml``).
+
+``run(cfg, run_dir)`` validates the config, opens the dataset, builds the algorithm (or
+restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and writes::
+
+    run_dir/config.yaml, config.json      resolved config
+    run_dir/code_version.json
+    run_dir/metrics.csv, metrics.json     one row per log / evaluation step
+    run_dir/checkpoints/latest.pt         weights-only, atomic (see checkpoint.py)
+    run_dir/eval/                         final evaluation: metrics.json, trajectories.npz/.png
+    run_dir/results.json                  final metrics, losses, timings
+    run_dir/torchrl_csv/, run_dir/wandb/  TorchRL CSV logger and offline wandb run
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from torchrl.data import ReplayBuffer
+from torchrl.record.loggers import Logger
+from torchrl.record.loggers.csv import CSVLogger
+from torchrl.record.loggers.wandb import WandbLogger
+
+from disa_iql.algorithms import Algorithm
+from disa_iql.counts import VisitationCounter
+from disa_iql.data import OfflineDataset, open_dataset
+from disa_iql.evaluate import evaluate_policy, save_evaluation
+from disa_iql.runinfo import MetricsTable, code_version, write_json
+from disa_iql.train.checkpoint import (
+    LATEST,
+    RunMeta,
+    build_algorithm,
+    env_policy,
+    load_checkpoint,
+    restore,
+    save_checkpoint,
+)
+from disa_iql.train.config import (
+    RUNTIME_KEYS,
+    ConfigError,
+    check_dataset_matches,
+    resolve_device,
+    run_name,
+    validate,
+)
+from disa_iql.train.loop import train_loop
+
+CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            flat |= _flatten(value, f"{prefix}{key}.")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _identity(config: dict[str, Any]) -> dict[str, Any]:
+    """The config keys that define a run (runtime keys such as ``device`` excluded)."""
+    flat = _flatten(config)
+    return {k: v for k, v in flat.items() if not any(k.startswith(r) for r in RUNTIME_KEYS)}
+
+
+def resume_state(path: Path, cfg: DictConfig, config: dict[str, Any]) -> dict[str, Any] | None:
+    """The checkpoint to continue from (``None`` for a fresh run); refuses a foreign one."""
+    if not path.exists():
+        return None
+    state = load_checkpoint(path)
+    if not cfg.resume:
+        raise ConfigError(
+            f"{path} holds a checkpoint at step {state['step']} and resume=false; rerun with "
+            "resume=true to continue it, delete it, or choose another hydra.run.dir"
+        )
+    saved, now = _identity(state["meta"]["config"]), _identity(config)
+    changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
+    if changed:
+        diff = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in changed)
+        raise ConfigError(
+            f"{path} was written by a different config ({diff}); choose another "
+            "hydra.run.dir for the new config or delete the old run directory"
+        )
+    return state
+
+
+def make_buffer(
+    ds: OfflineDataset, algo: Algorithm, cfg: DictConfig, device: torch.device,
+    sampler: torch.Generator,
+) -> tuple[ReplayBuffer, dict[str, Any]]:  # fmt: skip
+    """Replay buffer of normalised samples on ``device``, drawing indices from ``sampler``.
+
+    When the algorithm's penalty needs N(s, a), the counts are computed once per transition
+    (fitted on the dataset) and stored as a ``visit_count`` [N, 1] column.
+    """
+    data, info = ds.data, {}
+    penalty = getattr(algo.loss, "penalty", None)
+    if penalty is not None and penalty.requires_count:
+        c = cfg.counts
+        counter = VisitationCounter(c.num_tables, target_median=c.target_median, seed=c.seed)
+        obs, act = data["observation"], data["action"]
+        info = vars(counter.fit(obs, act))
+        data = data.copy()
+        data.set("visit_count", counter.counts(obs, act).unsqueeze(-1))
+    on_device = OfflineDataset(ds.path, ds.metadata, data.to(device))
+    return on_device.replay_buffer(cfg.experiment.batch_size, generator=sampler), info
+
+
+def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
+    """TorchRL CSV logger (always) and wandb unless ``logger.wandb=disabled``."""
+    loggers: list[Logger] = [CSVLogger(exp_name="torchrl_csv", log_dir=str(run_dir))]
+    mode = config["logger"]["wandb"]
+    if mode != "disabled":
+        loggers.append(
+            WandbLogger(
+                exp_name=name,
+                offline=mode == "offline",
+                save_dir=str(run_dir),
+                project=cfg.logger.project,
+                config=config,
+                group=name,
+            )
+        )
+    return loggers
+
+
+def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
+    """Train (or resume) the run of ``cfg`` in ``run_dir`` and evaluate it; returns results."""
+    dataset_root = Path(to_absolute_path(cfg.task.dataset))
+    validate(cfg, dataset_root)
+    device = resolve_device(cfg.device)
+    torch.set_num_threads(cfg.threads)
+    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    ckpt_path = run_dir / "checkpoints" / LATEST
+    state = resume_state(ckpt_path, cfg, config)
+    done = state is not None and state["step"] >= cfg.experiment.steps
+    if done and (run_dir / "results.json").exists():
+        print(f"{run_dir} is complete (step {state['step']}); results.json kept")
+        return json.loads((run_dir / "results.json").read_text())
+    ds = open_dataset(dataset_root)
+    check_dataset_matches(cfg.task, ds.metadata)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(config, run_dir / "config.yaml")
+    write_json(run_dir / "config.json", config)
+    write_json(run_dir / "code_version.json", {"code_version": code_version()})
+
+    torch.manual_seed(cfg.seed)
+    stats = ds.stats
+    meta = RunMeta(config, ds.metadata["obs_dim"], ds.metadata["act_dim"],
+                   stats.action_low, stats.action_high)  # fmt: skip
+    algo = build_algorithm(meta, device)
+    sampler = torch.Generator(device=device).manual_seed(cfg.seed)
+    buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
+    table = MetricsTable(run_dir / "metrics.csv")
+    start = 0
+    if state is not None:
+        restore(algo, state, sampler)
+        start, table.rows = int(state["step"]), list(state["metrics"])
+        print(f"resuming {run_dir} from step {start}")
+
+    name = f"{cfg.task.name}_{run_name(cfg.algo.name, cfg.penalty.name)}_seed{cfg.seed}"
+    loggers = make_loggers(cfg, run_dir, name, config)
+    policy = env_policy(algo, meta, device)
+    task, exp = cfg.task, cfg.experiment
+
+    def evaluate(n_goals: int):
+        return evaluate_policy(
+            policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
+            per_half=task.per_half, device=device, goal_region=task.eval_goal_region,
+        )  # fmt: skip
+
+    def log(row: dict[str, Any]) -> None:
+        table.append(row)
+        for logger in loggers:
+            for key, value in row.items():
+                if key != "step":
+                    logger.log_scalar(key, value, step=row["step"])
+
+    def save(step: int) -> None:
+        save_checkpoint(ckpt_path, algo, meta, step, table.rows, sampler)
+
+    try:
+        t0 = time.perf_counter()
+        train_loop(algo, buffer, exp, start, lambda n: evaluate(n).metrics, log, save)
+        train_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        result = evaluate(exp.final_eval_goals)
+        eval_s = time.perf_counter() - t0
+        for logger in loggers:
+            for key, value in result.metrics.items():
+                logger.log_scalar(f"final_{key}", value, step=exp.steps)
+    finally:
+        for logger in loggers:
+            if isinstance(logger, WandbLogger):
+                logger.experiment.finish()
+    title = f"{name}: success {result.metrics['success_rate']:.1%}"
+    save_evaluation(result, run_dir / "eval", title=title)
+    last_losses = next((r for r in reversed(table.rows) if "loss_actor" in r), {})
+    results = {
+        "run": name,
+        "task": task.name,
+        "algo": cfg.algo.name,
+        "penalty": cfg.penalty.name if cfg.algo.name == "disa_iql" else None,
+        "seed": cfg.seed,
+        "steps": exp.steps,
+        "resumed_from": start,
+        "metrics": result.metrics,
+        "final_losses": {k: v for k, v in last_losses.items() if k != "step"},
+        "counts": count_stats,
+        "timing": {"train_s_this_launch": train_s, "final_eval_s": eval_s},
+        "device": str(device),
+        "code_version": code_version(),
+    }
+    write_json(run_dir / "results.json", results)
+    print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in result.metrics.items()))
+    return results
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
+def main(cfg: DictConfig) -> dict[str, Any]:
+    """``python -m disa_iql.train`` / ``disa-train``."""
+    return run(cfg, Path(HydraConfig.get().runtime.output_dir))
