@@ -74,10 +74,17 @@ def evaluate_policy(
     The goals are the first ``n_goals`` of the fixed set of ``goal_region``. With
     ``per_half`` the metrics are also reported for goals in the left half (x < 0, ``left_``
     prefix: seen in an ``ood`` dataset) and the right half (``right_`` prefix: unseen).
+
+    The caller's torch RNG states are left untouched (``fork_rng``), so evaluating during
+    training never changes the training trajectory.
     """
-    env = SoftSnakeEnv(n_goals, action_mode=action_mode, max_steps=max_steps, device=device)
-    goals = evaluation_goals(n_goals, seed, goal_region).to(device)
-    ep = run_episodes(env, policy, goals)
+    device = torch.device(device)
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        env = SoftSnakeEnv(
+            n_goals, action_mode=action_mode, max_steps=max_steps, device=device, seed=seed
+        )
+        goals = evaluation_goals(n_goals, seed, goal_region).to(device)
+        ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)
     if per_half:
         left = goal_half(ep.goals)

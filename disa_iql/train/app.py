@@ -204,7 +204,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
                 logger.experiment.finish()
     title = f"{name}: success {result.metrics['success_rate']:.1%}"
     save_evaluation(result, run_dir / "eval", title=title)
-    last_losses = next((r for r in reversed(table.rows) if "loss_actor" in r), {})
+    last_losses = next(
+        (r for r in reversed(table.rows) if any(k.startswith("loss_") for k in r)), {}
+    )
     results = {
         "run": name,
         "task": task.name,

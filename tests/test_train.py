@@ -1,0 +1,125 @@
+"""End-to-end training on a tiny dataset: every algorithm, resume, config errors, loggers."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from data_helpers import make_tiny_dataset
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import OmegaConfBaseException
+from train_helpers import compose_train, read_json
+
+from disa_iql.train.app import run
+from disa_iql.train.checkpoint import LATEST, load_checkpoint
+from disa_iql.train.config import ConfigError
+from disa_iql.train.loop import SimulatedFailure
+
+RUN_FILES = [
+    "config.yaml",
+    "config.json",
+    "code_version.json",
+    "metrics.csv",
+    "metrics.json",
+    f"checkpoints/{LATEST}",
+    "eval/metrics.json",
+    "eval/trajectories.npz",
+    "eval/trajectories.png",
+    "results.json",
+]
+METRICS = {"success_rate", "average_return", "average_steps", "final_distance"}
+
+
+@pytest.fixture(scope="module")
+def ood_dataset(tmp_path_factory):
+    """Tiny dataset with goals in the left half only (the ``ood`` task's data)."""
+    return make_tiny_dataset(tmp_path_factory.mktemp("datasets") / "ood", goal_region="left")
+
+
+@pytest.mark.parametrize("algo", ["bc", "cql", "iql", "disa_iql"])
+def test_each_algorithm_trains_and_writes_results(tiny_dataset, tmp_path, algo):
+    results = run(compose_train(tiny_dataset, algo=algo), tmp_path)
+    for name in RUN_FILES:
+        assert (tmp_path / name).is_file(), name
+    assert set(results["metrics"]) == METRICS
+    assert all(torch.isfinite(torch.tensor(list(results["final_losses"].values()))))
+    rows = read_json(tmp_path / "metrics.json")
+    assert [r["step"] for r in rows] == [50, 100, 150, 200]
+    assert "eval_success_rate" in rows[-1] and any(k.startswith("loss_") for k in rows[-1])
+    assert read_json(tmp_path / "results.json") == results
+    assert load_checkpoint(tmp_path / "checkpoints" / LATEST)["step"] == 200
+    if algo == "disa_iql":  # the count penalty: counts fitted on the dataset, T_max = steps
+        assert results["counts"]["median_count"] > 1
+        assert read_json(tmp_path / "config.json")["algo"]["total_steps"] == 200
+        # alpha_0 (1 - t / T_max) with t = 199 at the last of T_max = 200 updates
+        assert rows[-1]["alpha"] == pytest.approx(0.1 / 200)
+
+
+def test_ood_task_reports_each_half(ood_dataset, tmp_path):
+    results = run(compose_train(ood_dataset, "task=ood", algo="iql"), tmp_path)
+    for half in ("left_", "right_"):
+        assert {f"{half}{m}" for m in METRICS} <= set(results["metrics"])
+    assert "eval_right_success_rate" in read_json(tmp_path / "metrics.json")[1]
+
+
+@pytest.mark.parametrize("algo", ["disa_iql", "cql"])
+def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tmp_path, algo):
+    """Crash at step 130 (last checkpoint 100), restart: bit-identical to an uninterrupted run."""
+    full = run(compose_train(tiny_dataset, algo=algo), tmp_path / "full")
+    crashed = compose_train(tiny_dataset, "experiment.fail_at_step=130", algo=algo)
+    with pytest.raises(SimulatedFailure):
+        run(crashed, tmp_path / "resumed")
+    assert not (tmp_path / "resumed" / "results.json").exists()
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / LATEST)["step"] == 100
+    resumed = run(compose_train(tiny_dataset, algo=algo), tmp_path / "resumed")
+    assert resumed["resumed_from"] == 100
+    assert resumed["metrics"] == full["metrics"]
+    assert resumed["final_losses"] == full["final_losses"]
+    assert read_json(tmp_path / "resumed/metrics.json") == read_json(tmp_path / "full/metrics.json")
+
+
+def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tmp_path):
+    first = run(compose_train(tiny_dataset, algo="bc"), tmp_path)
+    assert run(compose_train(tiny_dataset, algo="bc"), tmp_path) == first
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("algo.expectle=0.9", "expectle"),  # typo in a key
+        ("experiment.steps=many", "steps"),  # wrong type
+        ("logger.wandb=ofline", "ofline"),  # not one of offline / online / disabled
+        ("algo=td3", "td3"),  # unknown group option
+    ],
+)
+def test_config_errors_are_reported_at_composition(tiny_dataset, override, message):
+    with pytest.raises((ConfigCompositionException, OmegaConfBaseException), match=message):
+        compose_train(tiny_dataset, override)
+
+
+def test_value_errors_are_reported_before_any_work(tiny_dataset, tmp_path):
+    with pytest.raises(ConfigError, match="experiment.eval_interval must be positive"):
+        run(compose_train(tiny_dataset, "experiment.eval_interval=0"), tmp_path)
+    with pytest.raises(ConfigError, match="make datasets"):
+        run(compose_train(tmp_path / "missing"), tmp_path)
+    with pytest.raises(ConfigError, match="goal_region"):  # a full-annulus dataset for task=ood
+        run(compose_train(tiny_dataset, "task=ood"), tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+def test_resume_refuses_a_different_config(tiny_dataset, tmp_path):
+    with pytest.raises(SimulatedFailure):
+        run(compose_train(tiny_dataset, "experiment.fail_at_step=60", algo="bc"), tmp_path)
+    with pytest.raises(ConfigError, match=r"algo.lr_actor: 0.0001 -> 0.001"):
+        run(compose_train(tiny_dataset, "algo.lr_actor=1e-3", algo="bc"), tmp_path)
+    with pytest.raises(ConfigError, match="resume=true"):
+        run(compose_train(tiny_dataset, "resume=false", algo="bc"), tmp_path)
+
+
+def test_wandb_offline_run(tiny_dataset, tmp_path, monkeypatch):
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = compose_train(tiny_dataset, "logger=wandb_offline", "experiment.steps=50", algo="bc")
+    run(cfg, tmp_path)
+    assert list((tmp_path / "wandb").glob("offline-run-*"))
+    assert (tmp_path / "torchrl_csv" / "scalars" / "loss_bc.csv").exists() or list(
+        (tmp_path / "torchrl_csv" / "scalars").glob("loss*.csv")
+    )
