@@ -31,12 +31,15 @@ format: $(STAMP)
 
 bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 	$(PY) benchmarks/bench_env.py
-	@if [ -f benchmarks/bench_losses.py ]; then $(PY) benchmarks/bench_losses.py; fi
+	$(PY) benchmarks/bench_losses.py
 
 demo: $(STAMP)  ## scripted controller on a few goals -> outputs/demo/
 	$(PY) -m envs.demo
 
-.PHONY: datasets data-info
+.PHONY: behavior datasets data-info
+behavior: $(STAMP)  ## retrain the behaviour policy (SAC + BER) -> checkpoints/behavior/ (ARGS=...)
+	$(PY) -m disa_iql.behavior export_dir=checkpoints/behavior $(ARGS)
+
 datasets: $(STAMP)  ## behaviour-policy rollouts -> data/in_dist, data/ood (ARGS=behavior_source=scripted ...)
 	$(PY) -m disa_iql.data generate --multirun dataset=in_dist,ood $(ARGS)
 

@@ -139,8 +139,13 @@ def test_ber_share_decays_linearly_and_batches_mix_buffers():
 
 def test_checkpoint_round_trip_without_pickle(tmp_path):
     actor = make_actor(11, 5, NetworkConfig(hidden_sizes=(16, 16)))
-    meta = {"obs_dim": 11, "act_dim": 5, "hidden_sizes": [16, 16], "scale_lb": 0.1,
-            "env": {"action_mode": "paper"}}
+    meta = {
+        "obs_dim": 11,
+        "act_dim": 5,
+        "hidden_sizes": [16, 16],
+        "scale_lb": 0.1,
+        "env": {"action_mode": "paper"},
+    }
     save_policy(tmp_path, actor, meta)
     state = torch.load(tmp_path / "policy.pt", weights_only=True)  # tensors only
     assert all(isinstance(v, torch.Tensor) for v in state.values())
@@ -164,17 +169,32 @@ def test_behavior_cli_smoke(tmp_path):
     """The Hydra entry point trains a tiny SAC+BER policy and writes its run directory."""
     run = tmp_path / "run"
     cmd = [
-        sys.executable, "-m", "disa_iql.behavior", f"hydra.run.dir={run}", "logger.wandb=disabled",
-        "behavior.n_envs=16", "behavior.total_env_steps=960", "behavior.warmup_env_steps=320",
-        "behavior.updates_per_iteration=2", "behavior.eval_every_env_steps=480",
-        "behavior.eval_goals=16", "behavior.hidden_sizes=[32,32]", "behavior.batch_size=64",
+        sys.executable,
+        "-m",
+        "disa_iql.behavior",
+        f"hydra.run.dir={run}",
+        "logger.wandb=disabled",
+        "behavior.n_envs=16",
+        "behavior.total_env_steps=960",
+        "behavior.warmup_env_steps=320",
+        "behavior.updates_per_iteration=2",
+        "behavior.eval_every_env_steps=480",
+        "behavior.eval_goals=16",
+        "behavior.hidden_sizes=[32,32]",
+        "behavior.batch_size=64",
         f"export_dir={tmp_path / 'export'}",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "best success rate" in proc.stdout
-    for name in ("config.json", "code_version.json", "summary.json", "metrics.csv",
-                 "best/policy.pt", "last/policy.json"):
+    for name in (
+        "config.json",
+        "code_version.json",
+        "summary.json",
+        "metrics.csv",
+        "best/policy.pt",
+        "last/policy.json",
+    ):
         assert (run / name).exists(), name
     assert (tmp_path / "export" / "policy.pt").exists()
     rows = json.loads((run / "metrics.json").read_text())
@@ -183,8 +203,13 @@ def test_behavior_cli_smoke(tmp_path):
 
 
 def test_behavior_config_typo_is_rejected(tmp_path):
-    cmd = [sys.executable, "-m", "disa_iql.behavior", f"hydra.run.dir={tmp_path}",
-           "behavior.n_env=3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "disa_iql.behavior",
+        f"hydra.run.dir={tmp_path}",
+        "behavior.n_env=3",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "n_env" in proc.stderr

@@ -1,4 +1,4 @@
-"""``python -m disa_iql.behavior``: train the behaviour policy (Hydra app, conf/train_behavior.yaml).
+"""``python -m disa_iql.behavior``: train the behaviour policy (conf/train_behavior.yaml).
 
 Examples::
 
@@ -53,7 +53,8 @@ def main(cfg: DictConfig) -> None:
         for name in ("policy.pt", "policy.json"):
             shutil.copy2(run_dir / "best" / name, export / name)
     print(f"\nbehaviour policy {behavior.name} (seed {cfg.seed}) in {run_dir}")
-    print(f"  best success rate   {summary['best_success_rate']:.3f} on {behavior.eval_goals} goals")
+    best = summary["best_success_rate"]
+    print(f"  best success rate   {best:.3f} on {behavior.eval_goals} goals")
     print(f"  env steps           {summary['env_steps']:,}")
     print(f"  gradient steps      {summary['grad_steps']:,}")
     print(f"  wall time           {summary['wall_min']:.1f} min")

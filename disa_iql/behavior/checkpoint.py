@@ -35,7 +35,9 @@ class UnitActionPolicy:
         self, actor: nn.Module, low: torch.Tensor, high: torch.Tensor, deterministic: bool = True
     ) -> None:
         self.actor, self.low, self.high = actor, low, high
-        self.exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        self.exploration = (
+            ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        )
 
     @torch.no_grad()
     def __call__(self, td: TensorDictBase) -> TensorDictBase:

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
@@ -210,4 +210,3 @@ def train_behavior(
         "wall_min": (time.perf_counter() - start) / 60,
         "evaluations": metrics.rows,
     }
-
