@@ -23,8 +23,8 @@ def _still(td: TensorDictBase) -> TensorDictBase:
 def checkpoint(tiny_dataset, tmp_path_factory):
     """``latest.pt`` of a 20-step BC run."""
     run_dir = tmp_path_factory.mktemp("bc_run")
-    short = [f"experiment.{key}={n}" for key, n in
-             [("steps", 20), ("log_interval", 10), ("eval_interval", 10), ("checkpoint_interval", 10)]]  # fmt: skip
+    keys = ("steps", "log_interval", "eval_interval", "checkpoint_interval")
+    short = [f"experiment.{key}={20 if key == 'steps' else 10}" for key in keys]
     run(compose_train(tiny_dataset, *short, algo="bc"), run_dir)
     return run_dir / "checkpoints" / LATEST
 
