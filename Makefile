@@ -49,3 +49,10 @@ data-info: $(STAMP)  ## summary + goal-coverage PNG of data/in_dist and data/ood
 
 clean:
 	rm -rf $(VENV) outputs multirun .pytest_cache .ruff_cache
+
+.PHONY: train multirun
+train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood seed=1 ...) -> runs/train/
+	$(PY) -m disa_iql.train $(ARGS)
+
+multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<task>/<experiment>/summary.md
+	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
