@@ -1,14 +1,18 @@
 """Gradient steps per second of every offline algorithm vs a plain-PyTorch IQL.
 
 Batch 256, 2 x 256 MLPs, CPU, ``--threads`` threads (2 by default). One step = loss forward,
-backward, optimiser step and target update, as in training. Prints a markdown table.
+backward, optimiser step and target update, as in training. Every entry is timed ``--repeats``
+times, round-robin over all entries (so a change of machine load hits all of them), and its best
+round is reported. Prints a markdown table and the load average before and after.
 
     .venv/bin/python benchmarks/bench_losses.py [--steps 200] [--warmup 20] [--cql-steps 10]
+        [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -47,21 +51,29 @@ def _batch() -> TensorDict:
     )
 
 
-def _rate(step: Callable[[], object], steps: int, warmup: int) -> float:
-    for _ in range(warmup):
-        step()
+def _rate(step: Callable[[], object], steps: int) -> float:
     start = time.perf_counter()
     for _ in range(steps):
         step()
     return steps / (time.perf_counter() - start)
 
 
-def _algorithm(name: str, penalty: str | None = None) -> Algorithm:
+def _load() -> str:
+    return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _algorithm(name: str, penalty: str | None = None, **overrides) -> Algorithm:
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS[name]))
+    cfg.update(overrides)
     pen = (
         OmegaConf.to_container(OmegaConf.structured(PENALTY_SCHEMAS[penalty])) if penalty else None
     )
     return make_algorithm(cfg, OBS, ACT, pen)
+
+
+def _update(algo: Algorithm, batch: TensorDict) -> Callable[[], object]:
+    """One training step on a fresh copy of ``batch`` (the loss writes into its input)."""
+    return lambda: algo.update(batch.clone())
 
 
 def _torchrl_iql() -> Algorithm:
@@ -77,10 +89,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=20, help="untimed steps first")
     parser.add_argument("--cql-steps", type=int, default=10, help="timed steps for CQL")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; the best is reported")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     warnings.filterwarnings("ignore")
+    load_before = _load()
     batch = _batch()
 
     plain = PlainIQL(OBS, ACT)
@@ -91,30 +105,36 @@ def main() -> None:
         batch["next", "observation"],
         batch["next", "terminated"],
     )
-    rows: list[tuple[str, float]] = [
-        (
-            "plain PyTorch IQL (baseline)",
-            _rate(lambda: plain.update(*tensors), args.steps, args.warmup),
-        )
+    entries: list[tuple[str, Callable[[], object], int]] = [
+        ("plain PyTorch IQL (baseline)", lambda: plain.update(*tensors), args.steps),
+        ("BC (BCLoss)", _update(_algorithm("bc"), batch), args.steps),
     ]
-    entries = [("BC (BCLoss)", _algorithm("bc"), args.steps)]
-    entries.append(("CQL (CQLLoss, 50 actions)", _algorithm("cql"), args.cql_steps))
-    entries.append(("IQL, stock torchrl IQLLoss.forward", _torchrl_iql(), args.steps))
-    entries.append(("IQL (FusedIQLLoss)", _algorithm("iql"), args.steps))
+    for precision in ("bf16", "fp32"):
+        algo = _algorithm("cql", precision=precision)
+        label = f"CQL (FusedCQLLoss, 3 x 50 actions, {precision})"
+        entries.append((label, _update(algo, batch), args.cql_steps))
+    entries.append(
+        ("IQL, stock torchrl IQLLoss.forward", _update(_torchrl_iql(), batch), args.steps)
+    )
+    entries.append(("IQL (FusedIQLLoss)", _update(_algorithm("iql"), batch), args.steps))
     for penalty in PENALTY_SCHEMAS:
-        entries.append(
-            (f"DiSA-IQL, penalty={penalty}", _algorithm("disa_iql", penalty), args.steps)
-        )
-    for label, algo, steps in entries:
-        warm = min(args.warmup, max(2, steps // 5))
-        rows.append((label, _rate(lambda a=algo: a.update(batch.clone()), steps, warm)))
+        algo = _algorithm("disa_iql", penalty=penalty)
+        entries.append((f"DiSA-IQL, penalty={penalty}", _update(algo, batch), args.steps))
 
-    base = rows[0][1]
-    ours = dict(rows)["IQL (FusedIQLLoss)"]
-    print(f"\nGradient steps/s, batch {BATCH}, 2 x 256 MLPs, {args.threads} CPU threads\n")
+    best: dict[str, float] = {}
+    for _ in range(args.repeats):
+        for label, step, steps in entries:
+            if label not in best:  # warm-up before the first round only
+                _rate(step, min(args.warmup, max(2, steps // 5)))
+            best[label] = max(best.get(label, 0.0), _rate(step, steps))
+
+    base = best["plain PyTorch IQL (baseline)"]
+    ours = best["IQL (FusedIQLLoss)"]
+    print(f"\nGradient steps/s, batch {BATCH}, 2 x 256 MLPs, {args.threads} CPU threads,")
+    print(f"best of {args.repeats} round-robin rounds; load average {load_before} -> {_load()}\n")
     print("| algorithm | steps/s | vs plain IQL | vs our IQL |")
     print("|---|---:|---:|---:|")
-    for label, rate in rows:
+    for label, rate in best.items():
         print(f"| {label} | {rate:.1f} | {rate / base:.2f} | {rate / ours:.2f} |")
 
 

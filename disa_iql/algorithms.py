@@ -1,8 +1,9 @@
 """Algorithm registry: a config name -> loss, optimiser, target updater and evaluation policy.
 
 Every algorithm is built from the same network builders (:mod:`disa_iql.networks`). One Adam
-(``foreach``) holds a parameter group per network with that network's learning rate: the
-losses of each network only reach that network, so this equals one optimiser per network.
+(``fused=True``: one kernel per step, CPU included) holds a parameter group per network with
+that network's learning rate: the losses of each network only reach that network, so this
+equals one optimiser per network.
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import BCLoss, CQLLoss, LossModule, SoftUpdate
+from torchrl.objectives import BCLoss, LossModule, SoftUpdate
 
-from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
+from disa_iql.losses import DiSAIQLLoss, FusedCQLLoss, FusedIQLLoss
 from disa_iql.networks import NetworkConfig, action_spec, make_actor, make_qvalue, make_value
 from disa_iql.penalties import make_penalty
 
@@ -94,7 +95,7 @@ def _adam(groups: Mapping[str, tuple[nn.Module | list, float]]) -> torch.optim.A
     for name, (params_of, lr) in groups.items():
         tensors = list(params_of.parameters()) if isinstance(params_of, nn.Module) else params_of
         params.append({"params": tensors, "lr": lr, "name": name})
-    return torch.optim.Adam(params, foreach=True)
+    return torch.optim.Adam(params, fused=True)
 
 
 def _networks(cfg: Mapping[str, Any]) -> NetworkConfig:
@@ -112,10 +113,11 @@ def build_bc(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
 
 @register_algorithm("cql")
 def build_cql(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
-    """Conservative Q-learning (torchrl CQLLoss) with SAC's entropy temperature."""
+    """Conservative Q-learning, CQL(H) (a torchrl CQLLoss subclass), with SAC's entropy
+    temperature; ``precision`` is that of the sampled-action Q evaluations."""
     nets = _networks(cfg)
     actor = make_actor(obs_dim, act_dim, nets)
-    loss = CQLLoss(
+    loss = FusedCQLLoss(
         actor,
         make_qvalue(obs_dim, act_dim, nets),
         loss_function=cfg["loss_function"],
@@ -125,6 +127,7 @@ def build_cql(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
         temperature=cfg["temperature"],
         min_q_weight=cfg["min_q_weight"],
         num_random=cfg["num_random"],
+        precision=cfg["precision"],
     )
     loss.make_value_estimator(gamma=cfg["gamma"])
     groups = {

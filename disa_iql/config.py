@@ -47,6 +47,7 @@ class CQLConfig(CriticConfig):
     lr_alpha: float = 3e-4
     min_q_weight: float = 0.5  # conservative weight
     num_random: int = 50  # sampled actions per state and per source
+    precision: str = "bf16"  # of the sampled-action Q evaluations: bf16 (AMX) or fp32
     temperature: float = 1.0
     alpha_init: float = 1.0
     fixed_alpha: bool = False

@@ -28,12 +28,11 @@ def _assert_same(a, b, exact: bool = True):
 
 @pytest.mark.parametrize("num_q", [1, 2, 3])
 def test_fused_iql_equals_torchrl_iql(num_q):
-    """Bitwise for ensembles; with one Q net the fused [target | online] vmap of 2 members
-    rounds differently from TorchRL's single-member call (float32 level)."""
+    """Bitwise, including a single Q net (read as an ensemble of one)."""
     nets, batch = make_nets(), make_batch()
     ref = losses_and_grads(build(IQLLoss, nets, num_qvalue_nets=num_q), batch)
     fused = losses_and_grads(build(FusedIQLLoss, nets, num_qvalue_nets=num_q), batch)
-    _assert_same(ref, fused, exact=num_q > 1)
+    _assert_same(ref, fused)
 
 
 @pytest.mark.parametrize("how", ["none", "alpha0"])

@@ -14,6 +14,7 @@ num_qvalue_nets: 2
 loss_function: l2
 min_q_weight: 0.5
 num_random: 50
+precision: bf16  # sampled-action Q evaluations: bf16 (AMX matmuls) or fp32
 temperature: 1.0
 alpha_init: 1.0
 fixed_alpha: false

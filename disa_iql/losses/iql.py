@@ -7,9 +7,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from torch import Tensor
 from torchrl.objectives import IQLLoss
-from torchrl.objectives.utils import _vmap_func, distance_loss
+from torchrl.objectives.utils import distance_loss
 
 from disa_iql.losses.checks import check_finite
+from disa_iql.losses.functional import FunctionalMLP, cat_keys, ensemble_forward
+from disa_iql.losses.tanh_normal import TanhNormalActor, tanh_normal_log_prob
 
 _PARAM_NAMES = (
     "actor_network_params",
@@ -26,8 +28,15 @@ class FusedIQLLoss(IQLLoss):
 
     TorchRL's ``forward`` evaluates the target Q ensemble twice and V(s) twice (once per term).
     This subclass runs actor, target-Q ensemble, V(s), V(s') and Q ensemble once each and
-    returns the same ``loss_actor``, ``loss_qvalue``, ``loss_value`` and ``entropy`` (same
-    values and gradients, checked in the tests). It also rejects batches holding NaN or inf.
+    returns the same ``loss_actor``, ``loss_qvalue``, ``loss_value`` and ``entropy`` (bitwise
+    the same values and gradients, checked in the tests). It also rejects batches holding NaN
+    or inf.
+
+    The networks are evaluated from TorchRL's parameter TensorDicts without ``to_module``/vmap
+    (:class:`~disa_iql.losses.functional.FunctionalMLP`, ``baddbmm`` over ensemble members) and
+    the actor's TanhNormal log-density is computed from ``loc``/``scale`` directly
+    (:func:`~disa_iql.losses.tanh_normal.tanh_normal_log_prob`), so the actor, Q and V networks
+    must be the Linear/ReLU MLPs of :mod:`disa_iql.networks`.
 
     Subclasses change the backup through two hooks: :meth:`_needs_next_value_grad` and
     :meth:`_value_shift` (a detached per-sample amount subtracted from V(s') in the Q target and
@@ -50,62 +59,46 @@ class FusedIQLLoss(IQLLoss):
     def _checked_keys(self) -> list:
         return list(self.in_keys)
 
+    def _make_vmap(self) -> None:
+        super()._make_vmap()  # TorchRL's vmapped calls, still used by IQLLoss's own methods
+        self._actor_fn = TanhNormalActor(self.actor_network)
+        self._qvalue_fn = FunctionalMLP(self.qvalue_network)
+        self._value_fn = FunctionalMLP(self.value_network)
+
     def _next_state_value(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor | None]:
         """V(s') under the (detached) target value parameters, ``[B, 1]``, and optionally its
         gradient w.r.t. the next observation(s), ``[B, obs_dim]``."""
-        next_td = tensordict.get("next").select(*self.value_network.in_keys, strict=False)
-        with_grad = self._needs_next_value_grad
-        if with_grad:
-            next_td = next_td.detach().clone().requires_grad_(True)
-        with (
-            torch.set_grad_enabled(with_grad),
-            self.target_value_network_params.to_module(
-                self.value_network, preserve_module_state=False
-            ),
-        ):
-            self.value_network(next_td)
-        next_value = next_td.get(self.tensor_keys.value)
-        if not with_grad:
-            return next_value, None
-        inputs = [next_td.get(key) for key in self.value_network.in_keys]
-        grads = torch.autograd.grad(next_value.sum(), inputs)
-        return next_value.detach(), torch.cat(grads, dim=-1)
-
-    def _make_vmap(self) -> None:
-        super()._make_vmap()
-        self._vmap_qvalue_ensemble = _vmap_func(
-            self.qvalue_network,
-            (None, 0),
-            randomness=self.vmap_randomness,
-            pseudo_vmap=self.deactivate_vmap,
-        )
-
-    def _target_and_online_q_params(self) -> TensorDictBase:
-        """Target then online Q parameters stacked along the ensemble dim, ``[2E, ...]``."""
-        target, online = self.target_qvalue_network_params, self.qvalue_network_params
-        if online.ndim == 0:
-            target, online = target.unsqueeze(0), online.unsqueeze(0)
-        return torch.cat([target, online], 0)
+        next_x = cat_keys(tensordict.get("next"), self.value_network.in_keys)
+        params = self.target_value_network_params
+        if not self._needs_next_value_grad:
+            with torch.no_grad():
+                return self._value_fn(params, next_x), None
+        with torch.enable_grad():
+            next_x = next_x.detach().requires_grad_(True)
+            next_value = self._value_fn(params, next_x)
+            (grad,) = torch.autograd.grad(next_value.sum(), next_x)
+        return next_value.detach(), grad
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         check_finite(tensordict, self._checked_keys())
         keys = self.tensor_keys
 
-        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
-            dist = self.actor_network.get_dist(tensordict)
-        log_prob = dist.log_prob(tensordict.get(keys.action))
+        loc, scale = self._actor_fn(
+            self.actor_network_params, cat_keys(tensordict, self.actor_network.in_keys)
+        )
+        log_prob = tanh_normal_log_prob(loc, scale, tensordict.get(keys.action))
 
-        # Target and online Q ensembles in one vmapped call: [2E, B, 1] -> target | online.
-        td_q = tensordict.select(*self.qvalue_network.in_keys, strict=False)
-        q_all = self._vmap_qvalue_ensemble(td_q, self._target_and_online_q_params())
-        target_q, pred_val = q_all.get(keys.state_action_value).squeeze(-1).chunk(2, dim=0)
-        min_q = target_q.min(0)[0]
+        # Q ensembles as batched matmuls over their members: [E, B].
+        q_input = cat_keys(tensordict, self.qvalue_network.in_keys)
+        with torch.no_grad():
+            target_layers = self._qvalue_fn.layers(self.target_qvalue_network_params)
+            min_q = ensemble_forward(target_layers, q_input).squeeze(-1).min(0)[0]
+        online_layers = self._qvalue_fn.layers(self.qvalue_network_params)
+        pred_val = ensemble_forward(online_layers, q_input).squeeze(-1)
 
-        td_v = tensordict.select(*self.value_network.in_keys, strict=False)
-        with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
-            self.value_network(td_v)
-        value = td_v.get(keys.value).squeeze(-1)
+        obs_v = cat_keys(tensordict, self.value_network.in_keys)
+        value = self._value_fn(self.value_network_params, obs_v).squeeze(-1)
 
         next_value, next_value_grad = self._next_state_value(tensordict)
         shift = self._value_shift(tensordict, next_value.squeeze(-1), next_value_grad)
