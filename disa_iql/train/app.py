@@ -100,17 +100,19 @@ def make_buffer(
 ) -> tuple[ReplayBuffer, dict[str, Any]]:  # fmt: skip
     """Replay buffer of normalised samples on ``device``, drawing indices from ``sampler``.
 
+    Only the keys the loss and the normaliser read are kept (less to index per sample and to
+    copy to a GPU).
     When the algorithm's penalty needs N(s, a), the counts are computed once per transition
     (fitted on the dataset) and stored as a ``visit_count`` [N, 1] column.
     """
-    data, info = ds.data, {}
+    keys = [*algo.loss.in_keys, *ds.normalizer().in_keys]  # the normaliser reads the reward
+    data, info = ds.data.select(*keys, strict=False), {}
     penalty = getattr(algo.loss, "penalty", None)
     if penalty is not None and penalty.requires_count:
         c = cfg.counts
         counter = VisitationCounter(c.num_tables, target_median=c.target_median, seed=c.seed)
         obs, act = data["observation"], data["action"]
         info = vars(counter.fit(obs, act))
-        data = data.copy()
         data.set("visit_count", counter.counts(obs, act).unsqueeze(-1))
     on_device = OfflineDataset(ds.path, ds.metadata, data.to(device))
     return on_device.replay_buffer(cfg.experiment.batch_size, generator=sampler), info
