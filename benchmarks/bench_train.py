@@ -7,7 +7,7 @@ replay buffer exactly as ``python -m disa_iql.train`` does; the 60 000-step run 
 extrapolated as setup + 60 000 x step time + 12 periodic evaluations on 100 goals + the final
 evaluation on 500 goals (experiment=default). Prints a markdown table and the load average.
 
-    .venv/bin/python benchmarks/bench_train.py --dataset data/in_dist [--steps 2000] [--threads 2]
+    .venv/bin/python benchmarks/bench_train.py --dataset data/in_dist [--steps 2000] [--threads 1]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--dataset", type=Path, required=True)
     parser.add_argument("--steps", type=int, default=2_000)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1)  # the app default
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()[0]

@@ -25,6 +25,7 @@ RUN_FILES = [
     "eval/trajectories.npz",
     "eval/trajectories.png",
     "results.json",
+    "curves.png",
 ]
 METRICS = {"success_rate", "average_return", "average_steps", "final_distance"}
 
@@ -126,3 +127,15 @@ def test_wandb_offline_run(tiny_dataset, tmp_path, monkeypatch):
     assert (tmp_path / "torchrl_csv" / "scalars" / "loss_bc.csv").exists() or list(
         (tmp_path / "torchrl_csv" / "scalars").glob("loss*.csv")
     )
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("algo", ["cql", "disa_iql"])
+def test_train_on_cuda(tiny_dataset, tmp_path, algo):
+    """device=cuda: buffer, counts, losses and evaluation env on the GPU; resume works."""
+    with pytest.raises(SimulatedFailure):
+        run(compose_train(tiny_dataset, "device=cuda", "experiment.fail_at_step=130", algo=algo),
+            tmp_path)  # fmt: skip
+    results = run(compose_train(tiny_dataset, "device=cuda", algo=algo), tmp_path)
+    assert results["device"].startswith("cuda") and results["resumed_from"] == 100
+    assert set(results["metrics"]) == METRICS

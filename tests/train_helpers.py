@@ -16,6 +16,7 @@ from disa_iql.train.app import CONFIG_DIR
 
 #: a few seconds per run on a CPU: tiny nets, few steps, few and short evaluation episodes
 TINY_RUN = [
+    "device=cpu",  # bit-identical resume is promised on the CPU; test_train_on_cuda uses a GPU
     "logger=csv",
     "algo.hidden_sizes=[32,32]",
     "experiment=smoke",

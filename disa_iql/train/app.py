@@ -8,6 +8,7 @@ restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and write
     run_dir/metrics.csv, metrics.json     one row per log / evaluation step
     run_dir/checkpoints/latest.pt         weights-only, atomic (see checkpoint.py)
     run_dir/eval/                         final evaluation: metrics.json, trajectories.npz/.png
+    run_dir/curves.png                    periodic evaluations against steps
     run_dir/results.json                  final metrics, losses, timings
     run_dir/torchrl_csv/, run_dir/wandb/  TorchRL CSV logger and offline wandb run
 """
@@ -52,6 +53,7 @@ from disa_iql.train.config import (
     run_name,
     validate,
 )
+from disa_iql.train.figures import plot_training_curves
 from disa_iql.train.loop import train_loop
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -207,6 +209,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
                 logger.experiment.finish()
     title = f"{name}: success {result.metrics['success_rate']:.1%}"
     save_evaluation(result, run_dir / "eval", title=title)
+    plot_training_curves(run_dir / "curves.png", table.rows, title=name)
     last_losses = next(
         (r for r in reversed(table.rows) if any(k.startswith("loss_") for k in r)), {}
     )

@@ -65,7 +65,7 @@ class ExperimentConfig:
     eval_max_steps: int = 150
     checkpoint_interval: int = 1_000
     progress: bool = True
-    fail_at_step: int | None = None  # debug: raise SimulatedFailure after this step's checkpoint
+    fail_at_step: int | None = None  # debug: raise SimulatedFailure right after this step
 
 
 @dataclass
