@@ -46,11 +46,17 @@ class Algorithm:
     optimizer: torch.optim.Optimizer
     target_updater: SoftUpdate | None
     policy: DeterministicPolicy
+    #: ``loss_*`` terms that are logged but not optimised (e.g. CQL's BC warm-start term)
+    logged_only: frozenset[str] = frozenset()
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step on ``batch``; returns the detached loss terms."""
+        """One gradient step on the sum of the ``loss_*`` terms; returns them detached."""
         out = self.loss(batch)
-        total = sum(value for key, value in out.items() if key.startswith("loss_"))
+        total = sum(
+            value
+            for key, value in out.items()
+            if key.startswith("loss_") and key not in self.logged_only
+        )
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()
@@ -137,7 +143,9 @@ def build_cql(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
     if not cfg["fixed_alpha"]:
         groups["alpha"] = ([loss.log_alpha], cfg["lr_alpha"])
     updater = SoftUpdate(loss, tau=cfg["tau"])
-    return Algorithm("cql", loss, _adam(groups), updater, DeterministicPolicy(actor))
+    policy = DeterministicPolicy(actor)
+    # loss_actor_bc is TorchRL's optional BC warm-start objective, not part of CQL's actor loss
+    return Algorithm("cql", loss, _adam(groups), updater, policy, frozenset({"loss_actor_bc"}))
 
 
 def _build_iql(cfg, obs_dim, act_dim, loss_cls: type[FusedIQLLoss], **loss_kwargs) -> Algorithm:

@@ -59,3 +59,26 @@ def test_unknown_algorithm_lists_valid_names():
     with pytest.raises(KeyError, match="bc, cql, disa_iql, iql"):
         make_algorithm({"name": "td3"}, 7, 3)
     assert set(ALGORITHM_REGISTRY) >= {"bc", "cql", "iql", "disa_iql"}
+
+
+def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
+    """CQL's gradient step is d/dtheta of actor + qvalue + cql + alpha losses, without BC."""
+    algo = make_algorithm(_cfg("cql", num_random=4), 7, 3)
+    batch = make_batch(batch=16, obs=7, act=3)
+    params = list(algo.loss.parameters())
+    torch.manual_seed(0)
+    out = algo.loss(batch.clone())
+    assert "loss_actor_bc" in out.keys()
+    expected_total = sum(
+        v for k, v in out.items() if k.startswith("loss_") and k != "loss_actor_bc"
+    )
+    expected = torch.autograd.grad(expected_total, params, allow_unused=True)
+    algo.optimizer.step = lambda: None  # keep the weights: compare the gradients only
+    algo.target_updater = None
+    torch.manual_seed(0)
+    algo.update(batch.clone())
+    for p, g in zip(params, expected, strict=True):
+        if g is None:
+            assert p.grad is None or not p.grad.abs().any()
+        else:
+            torch.testing.assert_close(p.grad, g)
