@@ -68,7 +68,7 @@ def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
     params = list(algo.loss.parameters())
     torch.manual_seed(0)
     out = algo.loss(batch.clone())
-    assert "loss_actor_bc" in out.keys()
+    assert "loss_actor_bc" in out
     expected_total = sum(
         v for k, v in out.items() if k.startswith("loss_") and k != "loss_actor_bc"
     )
