@@ -2,22 +2,35 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from data_helpers import make_tiny_dataset
 
-REFERENCE_FILE = (
-    Path(__file__).resolve().parents[2] / "shared" / "reference" / "snake_reference.npz"
+#: the reference trajectories: $SNAKE_REFERENCE, else ../shared/reference/ beside the checkout
+REFERENCE_FILE = Path(
+    os.environ.get(
+        "SNAKE_REFERENCE",
+        Path(__file__).resolve().parents[2] / "shared" / "reference" / "snake_reference.npz",
+    )
 )
+
+# Tests check behaviour, not speed: one intra-op thread keeps small-tensor work fast even when
+# other processes load the cores (two threads can then be several times slower).
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
 def reference() -> dict[str, np.ndarray]:
     """Arrays of ../shared/reference/snake_reference.npz (skips if the file is absent)."""
     if not REFERENCE_FILE.exists():
-        pytest.skip(f"reference trajectories not found at {REFERENCE_FILE}")
+        pytest.skip(
+            f"reference trajectories not found at {REFERENCE_FILE} "
+            "(set SNAKE_REFERENCE=/path/to/snake_reference.npz)"
+        )
     with np.load(REFERENCE_FILE) as f:
         return {k: f[k] for k in f.files}
 
