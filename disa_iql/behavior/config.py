@@ -24,11 +24,15 @@ class BERConfig:
 
 @dataclass
 class BehaviorConfig:
-    """Online SAC (+ BER) on the batched SoftSnakeEnv, goal region ``full``, paper mode."""
+    """Online SAC (+ BER) on the batched SoftSnakeEnv, goal region ``full``, paper mode.
+
+    The defaults trained the shipped checkpoint (98.8 % success on 500 goals after 160 000
+    env steps, 75 000 gradient steps; about 65 min on one loaded CPU core).
+    """
 
     name: str = "sac_ber"
     n_envs: int = 32
-    total_env_steps: int = 1_000_000
+    total_env_steps: int = 160_000
     time_budget_min: float = 110.0
     warmup_env_steps: int = 10_000
     updates_per_iteration: int = 16
@@ -40,7 +44,7 @@ class BehaviorConfig:
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
     scale_lb: float = 0.1
     alpha_init: float = 0.2
-    eval_every_env_steps: int = 25_000
+    eval_every_env_steps: int = 20_000
     eval_goals: int = 500
     stop_at_success: float = 1.01
     ber: BERConfig = field(default_factory=BERConfig)
