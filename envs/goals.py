@@ -21,6 +21,14 @@ def check_goal_region(region: str) -> str:
     return region
 
 
+def check_radius_range(radius_range: tuple[float, float]) -> tuple[float, float]:
+    """Return ``(low, high)`` as floats or raise a ValueError unless 0 <= low <= high (m)."""
+    lo, hi = float(radius_range[0]), float(radius_range[1])
+    if not 0.0 <= lo <= hi:
+        raise ValueError(f"radius_range must satisfy 0 <= low <= high, got {radius_range}")
+    return lo, hi
+
+
 def sample_goals(
     n: int,
     region: str = "full",
@@ -33,9 +41,7 @@ def sample_goals(
     Random numbers are drawn on the CPU in float64 so goals do not depend on the device.
     """
     start, width = GOAL_REGIONS[check_goal_region(region)]
-    lo, hi = radius_range
-    if not 0.0 <= lo <= hi:
-        raise ValueError(f"radius_range must satisfy 0 <= low <= high, got {radius_range}")
+    lo, hi = check_radius_range(radius_range)
     u = torch.rand(n, 2, generator=generator, dtype=torch.float64)
     radius = lo + (hi - lo) * u[:, 0]
     angle = start + width * u[:, 1]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from typing import Literal
 
@@ -11,7 +12,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from envs.goals import check_goal_region, sample_goals
+from envs.goals import check_goal_region, check_radius_range, sample_goals
 from envs.params import SnakeParams
 from envs.physics import Actuation, SnakeDynamics, SnakeState
 
@@ -33,6 +34,11 @@ def bearing_error(delta: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
     err = _wrap(torch.atan2(delta[:, 1], delta[:, 0]) - _wrap(heading))
     err = torch.where(err > math.pi / 2, err - math.pi, err)
     return torch.where(err < -math.pi / 2, err + math.pi, err)
+
+
+def _fresh_seed() -> int:
+    """An OS-entropy seed: unseeded envs never touch (or re-seed) the global torch RNG."""
+    return int.from_bytes(os.urandom(4), "little") >> 1
 
 
 def _wrap(x: torch.Tensor) -> torch.Tensor:
@@ -112,8 +118,7 @@ class SoftSnakeEnv(EnvBase):
         super().__init__(device=device, batch_size=batch_size)
         self.action_mode = action_mode
         self.goal_region = check_goal_region(goal_region)
-        self.radius_range = (float(radius_range[0]), float(radius_range[1]))
-        sample_goals(1, goal_region, self.radius_range)  # validates the range early
+        self.radius_range = check_radius_range(radius_range)
         self.max_steps = int(max_steps)
         self.params = params or SnakeParams()
         self.float_dtype = dtype
@@ -121,7 +126,7 @@ class SoftSnakeEnv(EnvBase):
         self._rng = torch.Generator()  # CPU: the same goals on every device
         self._make_specs()
         self._init_state()
-        self.set_seed(torch.seed() % 2**31 if seed is None else seed)
+        self.set_seed(_fresh_seed() if seed is None else seed)
 
     @property
     def n_envs(self) -> int:
@@ -184,7 +189,7 @@ class SoftSnakeEnv(EnvBase):
         self._clock = zeros()  # actuation clock where the last step stopped, s
 
     def _set_seed(self, seed: int | None) -> None:
-        self._rng.manual_seed(int(seed) if seed is not None else torch.seed() % 2**31)
+        self._rng.manual_seed(_fresh_seed() if seed is None else int(seed))
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

@@ -253,3 +253,11 @@ def test_cuda_matches_cpu():
             td = env.step(td)["next"]
         outs.append(td["com"].cpu())
     torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=1e-9)
+
+
+def test_unseeded_env_leaves_the_global_rng_alone():
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    SoftSnakeEnv(4).reset()
+    torch.testing.assert_close(torch.rand(3), expected)
