@@ -32,6 +32,7 @@ format: $(STAMP)
 bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_losses.py
+	@if [ -d data/in_dist ]; then $(PY) benchmarks/bench_train.py --dataset data/in_dist; fi
 
 demo: $(STAMP)  ## scripted controller on a few goals -> outputs/demo/
 	$(PY) -m envs.demo
