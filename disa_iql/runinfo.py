@@ -14,17 +14,19 @@ from disa_iql import __version__
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def _git(*args: str) -> str:
+    """Output of ``git <args>`` run in the repository, stripped."""
+    out = subprocess.run(
+        ["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, check=True, timeout=10
+    )
+    return out.stdout.strip()
+
+
 def code_version() -> str:
     """``<package version>+g<commit>[-dirty]`` when run from a git checkout, else the version."""
     try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short=12", "HEAD"],
-            cwd=REPO_ROOT, capture_output=True, text=True, check=True, timeout=10,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=REPO_ROOT, capture_output=True, text=True, check=True, timeout=10,
-        ).stdout.strip()
+        commit = _git("rev-parse", "--short=12", "HEAD")
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return __version__
     return f"{__version__}+g{commit}{'-dirty' if dirty else ''}"
