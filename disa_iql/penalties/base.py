@@ -58,6 +58,30 @@ class Penalty(nn.Module):
         return inputs.count.clamp_min(1.0)
 
 
+class DivergenceDualPenalty(Penalty):
+    """First-order dual of a divergence ball around the sampled next state, in value units.
+
+    P / alpha_t = sqrt(radius_factor * rho(N)) std_batch V(s'), rho(N) = min(rho_max, c / N);
+    subclasses set ``radius_factor`` (2 for KL, 1 for chi-square).
+
+    Args:
+        alpha_0: initial weight (dimensionless; P is in value units).
+        c: radius scale.
+        rho_max: largest radius.
+    """
+
+    radius_factor: ClassVar[float] = 1.0
+
+    def __init__(self, alpha_0: float = 1.0, c: float = 0.1, rho_max: float = 1.0) -> None:
+        super().__init__(alpha_0)
+        self.c = c
+        self.rho_max = rho_max
+
+    def forward(self, inputs: PenaltyInputs) -> Tensor:
+        rho = inverse_power_radius(self.clamped_count(inputs), self.c, 1.0, self.rho_max)
+        return (self.radius_factor * rho).sqrt() * batch_std(inputs.next_value)
+
+
 def inverse_power_radius(count: Tensor, c: float, power: float, max_value: float) -> Tensor:
     """Uncertainty radius ``min(max_value, c / N**power)`` shrinking with the count N."""
     return (c / count.pow(power)).clamp_max(max_value)
@@ -68,4 +92,10 @@ def batch_std(values: Tensor) -> Tensor:
     return values.std(correction=0)
 
 
-__all__ = ["Penalty", "PenaltyInputs", "inverse_power_radius", "batch_std"]
+__all__ = [
+    "DivergenceDualPenalty",
+    "Penalty",
+    "PenaltyInputs",
+    "batch_std",
+    "inverse_power_radius",
+]
