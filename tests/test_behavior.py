@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import torch
@@ -158,6 +160,10 @@ def test_checkpoint_round_trip_without_pickle(tmp_path):
     assert ((action >= low) & (action <= high)).all()
     torch.testing.assert_close(policy(td.clone())["action"], action)  # deterministic
     meta_path = tmp_path / "policy.json"
+    save_policy(tmp_path / "other", make_actor(11, 5, NetworkConfig(hidden_sizes=(16, 16))), meta)
+    (tmp_path / "other" / "policy.json").replace(meta_path)  # weights and JSON of two saves
+    with pytest.raises(ValueError, match="does not match the weights_sha256"):
+        load_behavior_policy(tmp_path)
     meta_path.write_text(json.dumps({**loaded_meta, "format": "something-else"}))
     with pytest.raises(ValueError, match="format"):
         load_behavior_policy(tmp_path)
@@ -200,6 +206,37 @@ def test_behavior_cli_smoke(tmp_path):
     rows = json.loads((run / "metrics.json").read_text())
     assert len(rows) == 2 and rows[-1]["env_steps"] == 960
     assert math.isfinite(rows[-1]["success_rate"])
+
+
+def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
+    """SIGINT after the first evaluation: exit 0, summary written, checkpoints loadable."""
+    run = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "disa_iql.behavior",
+        f"hydra.run.dir={run}",
+        "logger.wandb=disabled",
+        "behavior.n_envs=16",
+        "behavior.total_env_steps=10000000",
+        "behavior.warmup_env_steps=160",
+        "behavior.updates_per_iteration=1",
+        "behavior.eval_every_env_steps=320",
+        "behavior.eval_goals=8",
+        "behavior.hidden_sizes=[16,16]",
+        "behavior.batch_size=32",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not (run / "last" / "policy.json").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, "no evaluation happened"
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err[-2000:]
+    assert "interrupted" in out
+    assert json.loads((run / "summary.json").read_text())["interrupted"] is True
+    load_behavior_policy(run / "best")
 
 
 def test_behavior_config_typo_is_rejected(tmp_path):

@@ -47,7 +47,7 @@ def main(cfg: DictConfig) -> None:
     logger = _logger(cfg, run_dir)
     summary = train_behavior(behavior, run_dir, cfg.seed, logger)
     write_json(run_dir / "summary.json", {k: v for k, v in summary.items() if k != "evaluations"})
-    if cfg.export_dir:
+    if cfg.export_dir and (run_dir / "best").exists():
         export = Path(cfg.export_dir)
         export.mkdir(parents=True, exist_ok=True)
         for name in ("policy.pt", "policy.json"):
@@ -58,6 +58,8 @@ def main(cfg: DictConfig) -> None:
     print(f"  env steps           {summary['env_steps']:,}")
     print(f"  gradient steps      {summary['grad_steps']:,}")
     print(f"  wall time           {summary['wall_min']:.1f} min")
+    if summary["interrupted"]:
+        print("  interrupted         yes (Ctrl-C): checkpoints up to the last evaluation kept")
     if cfg.export_dir:
         print(f"  exported best to    {cfg.export_dir}")
 

@@ -54,12 +54,16 @@ def _atomic_write(path: Path, write) -> None:
 
 
 def save_policy(directory: str | Path, actor: nn.Module, meta: dict[str, Any]) -> Path:
-    """Write ``policy.pt`` and ``policy.json`` atomically into ``directory``; return it."""
+    """Write ``policy.pt`` then ``policy.json`` (with the weights' SHA-256) into ``directory``.
+
+    Each file is replaced atomically; a crash between the two leaves a pair whose hashes
+    disagree, which :func:`load_behavior_policy` refuses.
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
     _atomic_write(directory / WEIGHTS, lambda p: torch.save(state, p))
-    meta = {"format": FORMAT, **meta}
+    meta = {"format": FORMAT, **meta, "weights_sha256": checkpoint_sha256(directory)}
     _atomic_write(directory / META, lambda p: p.write_text(json.dumps(meta, indent=2)))
     return directory
 
@@ -83,6 +87,11 @@ def load_behavior_policy(
     meta = json.loads(meta_path.read_text())
     if meta.get("format") != FORMAT:
         raise ValueError(f"{meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    if meta.get("weights_sha256") != checkpoint_sha256(directory):
+        raise ValueError(
+            f"{weights_path} does not match the weights_sha256 in {meta_path} (an interrupted "
+            "or mixed-up write); re-export the checkpoint"
+        )
     net = NetworkConfig(hidden_sizes=tuple(meta["hidden_sizes"]), scale_lb=meta["scale_lb"])
     actor = make_actor(meta["obs_dim"], meta["act_dim"], net)
     actor.load_state_dict(torch.load(weights_path, map_location="cpu", weights_only=True))

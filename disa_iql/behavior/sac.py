@@ -28,6 +28,7 @@ from disa_iql.behavior.config import BehaviorConfig
 from disa_iql.behavior.episodes import EpisodeRecorder
 from disa_iql.evaluate import evaluate_policy
 from disa_iql.networks import NetworkConfig, make_actor, make_qvalue
+from disa_iql.signals import GracefulStop
 from envs.action_scaling import action_to_unit, unit_to_action
 from envs.soft_snake import ACTION_DIMS, OBS_DIMS, SoftSnakeEnv
 
@@ -129,6 +130,7 @@ def train_behavior(
         "hidden_sizes": list(cfg.hidden_sizes),
         "scale_lb": cfg.scale_lb,
         "env": {"action_mode": mode},
+        "seed": seed,
     }
 
     td = env.reset()
@@ -138,70 +140,71 @@ def train_behavior(
     ber_kept = ber_total = 0
     start = time.perf_counter()
     bar = tqdm(total=cfg.total_env_steps, desc=f"behaviour {cfg.name}", unit="step")
-    while env_steps < cfg.total_env_steps:
-        with torch.no_grad():
-            if env_steps < cfg.warmup_env_steps:
-                unit = 2 * torch.rand(cfg.n_envs, act_dim) - 1
-            else:
-                with set_exploration_type(ExplorationType.RANDOM):
-                    unit = agent.actor(td.select("observation"))["action"]
-            td["action"] = unit_to_action(unit, low, high)
-            td, next_root = env.step_and_maybe_reset(td)
-            nxt = td["next"]
-            step_td = td.select(*TRANSITION_KEYS).clone()
-            step_td["action"] = unit
-            forward.extend(step_td)
-            for ep in recorder.record(td["action"], nxt):
-                if cfg.ber.enabled:
-                    back, _ = backstep_transitions(
-                        ep, env.dynamics, cfg.ber.k_filter, cfg.ber.min_start_distance
-                    )
-                    ber_total += ep.n_steps
-                    ber_kept += back.shape[0]
-                    if back.shape[0]:
-                        back["action"] = action_to_unit(back["action"], low, high)
-                        backward.extend(back.select(*TRANSITION_KEYS))
-            td = next_root
-            done = nxt["done"].reshape(-1)
-            if done.any():
-                recorder.start(td, done)
-        env_steps += cfg.n_envs
-        bar.update(cfg.n_envs)
-        if env_steps >= cfg.warmup_env_steps:
-            share = ber_share(cfg, env_steps)
-            for _ in range(cfg.updates_per_iteration):
-                losses = agent.update(sample_batch(forward, backward, cfg.batch_size, share))
-                grad_steps += 1
-        elapsed_min = (time.perf_counter() - start) / 60
-        out_of_time = elapsed_min >= cfg.time_budget_min
-        if env_steps >= next_eval or out_of_time or env_steps >= cfg.total_env_steps:
-            next_eval += cfg.eval_every_env_steps
-            agent.actor.eval()
-            result = evaluate_policy(policy, n_goals=cfg.eval_goals)
-            agent.actor.train()
-            row = {
-                "env_steps": env_steps,
-                "grad_steps": grad_steps,
-                "wall_min": round(elapsed_min, 3),
-                **result.metrics,
-                "ber_share": ber_share(cfg, env_steps),
-                "ber_buffer": len(backward),
-                "ber_kept_fraction": ber_kept / max(ber_total, 1),
-                **losses,
-            }
-            metrics.append(row)
-            if logger is not None:
-                for key, value in row.items():
-                    logger.log_scalar(key, float(value), step=env_steps)
-            success = result.metrics["success_rate"]
-            ckpt_meta = {**meta, "env_steps": env_steps, "metrics": result.metrics, "seed": seed}
-            save_policy(run_dir / "last", agent.actor, ckpt_meta)
-            if success > best:
-                best = success
-                save_policy(run_dir / "best", agent.actor, ckpt_meta)
-            bar.set_postfix(success=f"{success:.3f}", best=f"{best:.3f}", grad=grad_steps)
-            if success >= cfg.stop_at_success or out_of_time:
-                break
+    with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leave the loop after this iteration
+        while env_steps < cfg.total_env_steps and not stop.signum:
+            with torch.no_grad():
+                if env_steps < cfg.warmup_env_steps:
+                    unit = 2 * torch.rand(cfg.n_envs, act_dim) - 1
+                else:
+                    with set_exploration_type(ExplorationType.RANDOM):
+                        unit = agent.actor(td.select("observation"))["action"]
+                td["action"] = unit_to_action(unit, low, high)
+                td, next_root = env.step_and_maybe_reset(td)
+                nxt = td["next"]
+                step_td = td.select(*TRANSITION_KEYS).clone()
+                step_td["action"] = unit
+                forward.extend(step_td)
+                for ep in recorder.record(td["action"], nxt):
+                    if cfg.ber.enabled:
+                        back, _ = backstep_transitions(
+                            ep, env.dynamics, cfg.ber.k_filter, cfg.ber.min_start_distance
+                        )
+                        ber_total += ep.n_steps
+                        ber_kept += back.shape[0]
+                        if back.shape[0]:
+                            back["action"] = action_to_unit(back["action"], low, high)
+                            backward.extend(back.select(*TRANSITION_KEYS))
+                td = next_root
+                done = nxt["done"].reshape(-1)
+                if done.any():
+                    recorder.start(td, done)
+            env_steps += cfg.n_envs
+            bar.update(cfg.n_envs)
+            if env_steps >= cfg.warmup_env_steps:
+                share = ber_share(cfg, env_steps)
+                for _ in range(cfg.updates_per_iteration):
+                    losses = agent.update(sample_batch(forward, backward, cfg.batch_size, share))
+                    grad_steps += 1
+            elapsed_min = (time.perf_counter() - start) / 60
+            out_of_time = elapsed_min >= cfg.time_budget_min
+            if env_steps >= next_eval or out_of_time or env_steps >= cfg.total_env_steps:
+                next_eval += cfg.eval_every_env_steps
+                agent.actor.eval()
+                result = evaluate_policy(policy, n_goals=cfg.eval_goals)
+                agent.actor.train()
+                row = {
+                    "env_steps": env_steps,
+                    "grad_steps": grad_steps,
+                    "wall_min": round(elapsed_min, 3),
+                    **result.metrics,
+                    "ber_share": ber_share(cfg, env_steps),
+                    "ber_buffer": len(backward),
+                    "ber_kept_fraction": ber_kept / max(ber_total, 1),
+                    **losses,
+                }
+                metrics.append(row)
+                if logger is not None:
+                    for key, value in row.items():
+                        logger.log_scalar(key, float(value), step=env_steps)
+                success = result.metrics["success_rate"]
+                ckpt_meta = {**meta, "env_steps": env_steps, "metrics": result.metrics}
+                save_policy(run_dir / "last", agent.actor, ckpt_meta)
+                if success > best:
+                    best = success
+                    save_policy(run_dir / "best", agent.actor, ckpt_meta)
+                bar.set_postfix(success=f"{success:.3f}", best=f"{best:.3f}", grad=grad_steps)
+                if success >= cfg.stop_at_success or out_of_time:
+                    break
     bar.close()
     return {
         "best_success_rate": best,
@@ -209,4 +212,5 @@ def train_behavior(
         "grad_steps": grad_steps,
         "wall_min": (time.perf_counter() - start) / 60,
         "evaluations": metrics.rows,
+        "interrupted": stop.signum is not None,
     }

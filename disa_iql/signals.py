@@ -1,0 +1,35 @@
+"""Turn SIGTERM / SIGINT (Ctrl-C) into a stop request that long loops check between steps."""
+
+from __future__ import annotations
+
+import signal
+from types import FrameType
+from typing import Any
+
+
+class GracefulStop:
+    """Context manager turning SIGTERM / SIGINT (Ctrl-C) into a request to stop.
+
+    The loop finishes its current step, writes a checkpoint and exits with ``128 + signal``.
+    SIGKILL cannot be caught: a killed run resumes from its last periodic checkpoint.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.signum = signum
+
+    def __enter__(self) -> GracefulStop:
+        try:
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        except ValueError:  # not the main thread: keep the default handlers
+            self._previous = {}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
