@@ -96,19 +96,22 @@ class TVPenaltyConfig(PenaltyConfig):
 
 
 @dataclass
-class KLPenaltyConfig(PenaltyConfig):
-    name: str = "kl"
+class DivergenceDualPenaltyConfig(PenaltyConfig):
+    """Shared fields of the KL and chi-square duals (``DivergenceDualPenalty``)."""
+
     alpha_0: float = 1.0
     c: float = 0.1
     rho_max: float = 1.0
 
 
 @dataclass
-class Chi2PenaltyConfig(PenaltyConfig):
+class KLPenaltyConfig(DivergenceDualPenaltyConfig):
+    name: str = "kl"
+
+
+@dataclass
+class Chi2PenaltyConfig(DivergenceDualPenaltyConfig):
     name: str = "chi2"
-    alpha_0: float = 1.0
-    c: float = 0.1
-    rho_max: float = 1.0
 
 
 @dataclass

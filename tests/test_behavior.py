@@ -171,25 +171,34 @@ def test_checkpoint_round_trip_without_pickle(tmp_path):
         load_behavior_policy(tmp_path / "missing")
 
 
+#: tiny settings shared by the CLI tests (overridden per test)
+TINY_BEHAVIOR = {
+    "logger.wandb": "disabled",
+    "behavior.n_envs": 16,
+    "behavior.hidden_sizes": "[32,32]",
+    "behavior.batch_size": 64,
+}
+
+
+def behavior_command(run, **overrides) -> list[str]:
+    """``python -m disa_iql.behavior`` with the tiny settings, ``overrides`` as key=value."""
+    settings = {**TINY_BEHAVIOR, **{k.replace("__", "."): v for k, v in overrides.items()}}
+    args = [f"{key}={value}" for key, value in settings.items()]
+    return [sys.executable, "-m", "disa_iql.behavior", f"hydra.run.dir={run}", *args]
+
+
 def test_behavior_cli_smoke(tmp_path):
     """The Hydra entry point trains a tiny SAC+BER policy and writes its run directory."""
     run = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "disa_iql.behavior",
-        f"hydra.run.dir={run}",
-        "logger.wandb=disabled",
-        "behavior.n_envs=16",
-        "behavior.total_env_steps=960",
-        "behavior.warmup_env_steps=320",
-        "behavior.updates_per_iteration=2",
-        "behavior.eval_every_env_steps=480",
-        "behavior.eval_goals=16",
-        "behavior.hidden_sizes=[32,32]",
-        "behavior.batch_size=64",
-        f"export_dir={tmp_path / 'export'}",
-    ]
+    cmd = behavior_command(
+        run,
+        behavior__total_env_steps=960,
+        behavior__warmup_env_steps=320,
+        behavior__updates_per_iteration=2,
+        behavior__eval_every_env_steps=480,
+        behavior__eval_goals=16,
+        export_dir=tmp_path / "export",
+    )
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "best success rate" in proc.stdout
@@ -211,21 +220,16 @@ def test_behavior_cli_smoke(tmp_path):
 def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
     """SIGINT after the first evaluation: exit 0, summary written, checkpoints loadable."""
     run = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "disa_iql.behavior",
-        f"hydra.run.dir={run}",
-        "logger.wandb=disabled",
-        "behavior.n_envs=16",
-        "behavior.total_env_steps=10000000",
-        "behavior.warmup_env_steps=160",
-        "behavior.updates_per_iteration=1",
-        "behavior.eval_every_env_steps=320",
-        "behavior.eval_goals=8",
-        "behavior.hidden_sizes=[16,16]",
-        "behavior.batch_size=32",
-    ]
+    cmd = behavior_command(
+        run,
+        behavior__total_env_steps=10_000_000,
+        behavior__warmup_env_steps=160,
+        behavior__updates_per_iteration=1,
+        behavior__eval_every_env_steps=320,
+        behavior__eval_goals=8,
+        behavior__hidden_sizes="[16,16]",
+        behavior__batch_size=32,
+    )
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240
     while not (run / "last" / "policy.json").exists():
