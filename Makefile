@@ -55,5 +55,13 @@ clean:
 train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood seed=1 ...) -> runs/train/
 	$(PY) -m disa_iql.train $(ARGS)
 
-multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<task>/<experiment>/summary.md
+multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
+
+.PHONY: reproduce-tables ablate-penalties
+PROFILE ?= default
+reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/REPORT.md (PROFILE=default|smoke|paper)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) $(ARGS)
+
+ablate-penalties: $(STAMP)  ## every penalty x seeds on ood -> results/ABLATION.md (PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=ablation $(ARGS)

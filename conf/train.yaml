@@ -13,6 +13,7 @@ defaults:
   - override hydra/launcher: parallel
   - _self_
 
+data_dir: data  # task datasets: <data_dir>/in_dist, <data_dir>/ood
 seed: 0
 device: auto
 threads: 1
@@ -27,8 +28,8 @@ hydra:
   run:
     dir: runs/train/${task.name}/${run_name:${algo.name},${penalty.name}}_seed${seed}
   sweep:
-    dir: multirun/train/${task.name}/${experiment.name}
-    subdir: ${run_name:${algo.name},${penalty.name}}_seed${seed}
+    dir: multirun/train/${experiment.name}
+    subdir: ${task.name}/${run_name:${algo.name},${penalty.name}}_seed${seed}
   job:
     name: train
     chdir: false

@@ -83,7 +83,7 @@ def test_joblib_multirun_over_two_penalties_writes_a_summary(tiny_dataset, tmp_p
     rows = _summary(sweep)
     assert sorted(r["penalty"] for r in rows) == ["count", "tv"], output
     assert all(r["status"] == "ok" and 0 <= float(r["success_rate"]) <= 1 for r in rows)
-    assert (sweep / "disa_iql_tv_seed0" / "results.json").exists()
+    assert (sweep / "in_dist" / "disa_iql_tv_seed0" / "results.json").exists()
 
 
 def test_submitit_local_launcher(tiny_dataset, tmp_path):

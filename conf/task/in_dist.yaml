@@ -4,7 +4,7 @@ defaults:
   - _self_
 
 name: in_dist
-dataset: data/in_dist
+dataset: ${data_dir}/in_dist
 goal_region: full
 action_mode: paper
 eval_goal_region: full

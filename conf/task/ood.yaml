@@ -5,7 +5,7 @@ defaults:
   - _self_
 
 name: ood
-dataset: data/ood
+dataset: ${data_dir}/ood
 goal_region: left
 action_mode: paper
 eval_goal_region: full

@@ -48,6 +48,7 @@ from disa_iql.train.checkpoint import (
 from disa_iql.train.config import (
     RUNTIME_KEYS,
     ConfigError,
+    apply_experiment_learning_rate,
     check_dataset_matches,
     resolve_device,
     run_name,
@@ -142,6 +143,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Train (or resume) the run of ``cfg`` in ``run_dir`` and evaluate it; returns results."""
     dataset_root = Path(to_absolute_path(cfg.task.dataset))
     validate(cfg, dataset_root)
+    apply_experiment_learning_rate(cfg)
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads)
     config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

@@ -65,6 +65,9 @@ class ExperimentConfig:
     eval_max_steps: int = 150
     checkpoint_interval: int = 1_000
     progress: bool = True
+    # when set, every Adam learning rate of the algorithm (its ``lr_*`` keys), e.g. a shorter
+    # schedule with a larger step size; ``None`` keeps the algo config's own rates
+    learning_rate: float | None = None
     fail_at_step: int | None = None  # debug: raise SimulatedFailure right after this step
 
 
@@ -85,6 +88,7 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     counts: CountsConfig = field(default_factory=CountsConfig)
+    data_dir: str = "data"  # where the task datasets live (task.dataset: <data_dir>/<name>)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:<index>
     threads: int = 1  # torch intra-op threads (one per job in parallel multiruns)
@@ -103,6 +107,17 @@ class ConfigError(ValueError):
 def run_name(algo: str, penalty: str) -> str:
     """Run directory name: the penalty is part of it for DiSA-IQL only."""
     return f"{algo}_{penalty}" if algo == "disa_iql" else algo
+
+
+def apply_experiment_learning_rate(cfg: Any) -> None:
+    """Set every ``algo.lr_*`` to ``experiment.learning_rate`` when that is given (in place)."""
+    rate = cfg.experiment.learning_rate
+    if rate is None:
+        return
+    if rate <= 0:
+        raise ConfigError(f"experiment.learning_rate must be positive, got {rate}")
+    for key in [k for k in cfg.algo if str(k).startswith("lr_")]:
+        cfg.algo[key] = rate
 
 
 def resolve_device(name: str) -> torch.device:

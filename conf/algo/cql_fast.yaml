@@ -1,0 +1,9 @@
+# CQL with 10 sampled actions per state and source instead of DESIGN 4.2's 50: about 5x cheaper
+# per gradient step on a CPU. Used by the laptop profile of `make reproduce-tables` only (its
+# report lists the deviation); the run name stays `cql`.
+defaults:
+  - cql
+  - _self_
+
+name: cql
+num_random: 10

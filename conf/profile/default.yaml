@@ -1,0 +1,16 @@
+# Laptop profile (default of `make reproduce-tables`): about 2 h on a 2-core CPU.
+# Fewer episodes, steps and seeds than the paper; the evaluation protocol (500 fixed goals,
+# deterministic policy, 150 steps) is the paper's. CQL samples 10 actions instead of 50.
+defaults:
+  - profile_schema
+  - _self_
+
+name: default
+experiment: laptop
+episodes: 10000
+data_dir: data/default
+seeds: [0, 1, 2]
+algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
+results_dir: results
+logger: wandb_offline
+ablation_seeds: [0, 1, 2]

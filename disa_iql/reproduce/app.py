@@ -1,0 +1,96 @@
+"""Hydra entry point of the reproduction (config ``conf/reproduce.yaml``, group ``profile``).
+
+``python -m disa_iql.reproduce [profile=default|smoke|paper] [what=tables|ablation]``
+"""
+
+from __future__ import annotations
+
+import shlex
+import time
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from disa_iql.reproduce.collect import Cell, collect
+from disa_iql.reproduce.config import What  # (importing registers the schemas)
+from disa_iql.reproduce.grid import (
+    SHIPPED_CHECKPOINT,
+    ReproduceError,
+    ensure_datasets,
+    run_command,
+    sweep_dir,
+    training_command,
+)
+from disa_iql.reproduce.paper import ALGO_LABELS
+from disa_iql.reproduce.report import ReportContext, write_ablation, write_report
+from disa_iql.train.app import CONFIG_DIR
+
+ALGO_DIR = Path(CONFIG_DIR) / "algo"
+
+
+def algo_name(config: str) -> str:
+    """The registry name (``name`` key) of the algo config ``conf/algo/<config>.yaml``."""
+    path = ALGO_DIR / f"{config}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in ALGO_DIR.glob("*.yaml"))
+        raise ReproduceError(f"profile.algos: no algo config {config!r}; choose from {known}")
+    return str(OmegaConf.load(path)["name"])
+
+
+def reproduce(cfg: DictConfig, command: str) -> Path:
+    """Datasets, the training multirun and the report of ``cfg.what``; returns the report."""
+    profile = cfg.profile
+    ablation = cfg.what == What.ablation
+    tasks = [profile.ablation_task] if ablation else list(profile.tasks)
+    algos = ["disa_iql"] if ablation else list(profile.algos)
+    penalties = list(profile.ablation_penalties) if ablation else [profile.penalty]
+    seeds = list(profile.ablation_seeds if ablation else profile.seeds)
+    names = sorted({algo_name(a) for a in algos}, key=list(ALGO_LABELS).index)  # paper's order
+    sweep = sweep_dir(cfg.runs_dir, profile)
+    grid_wall_s = None
+    if not cfg.report_only:
+        checkpoint = Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve()
+        ensure_datasets(profile, checkpoint, tasks)
+        t0 = time.perf_counter()
+        try:
+            grid = dict(tasks=tasks, algos=algos, penalties=penalties, seeds=seeds)
+            run_command(training_command(profile, cfg.runs_dir, cfg.n_jobs, **grid))
+        except ReproduceError as error:  # report what finished, then fail
+            print(f"training failed: {error}; writing the report of the finished runs")
+        grid_wall_s = time.perf_counter() - t0
+
+    ctx = ReportContext(OmegaConf.to_container(profile, resolve=True), command, sweep, grid_wall_s)
+    out = Path(profile.results_dir).resolve()
+    if ablation:
+        cells = [Cell(tasks[0], "disa_iql", p) for p in penalties]
+        found = collect(sweep, cells, seeds)
+        report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples)
+    else:
+        by_task = {t: list(collect(sweep, [Cell(t, n, profile.penalty) for n in names],
+                                   seeds).values()) for t in tasks}  # fmt: skip
+        found = {c.cell: c for cells in by_task.values() for c in cells}
+        report = write_report(out, ctx, by_task, cfg.bootstrap_samples, cfg.trajectory_episodes)
+    missing = [c for c in found.values() if c.missing]
+    print(f"report: {report}")
+    if missing:
+        raise ReproduceError(
+            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
+            "same command to resume them"
+        )
+    return report
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="reproduce")
+def main(cfg: DictConfig) -> None:
+    """``python -m disa_iql.reproduce`` / ``disa-reproduce``."""
+    overrides = HydraConfig.get().overrides.task
+    command = shlex.join(["python", "-m", "disa_iql.reproduce", *overrides])
+    try:
+        reproduce(cfg, command)
+    except ReproduceError as error:
+        raise SystemExit(f"reproduce: {error}") from None
+    except KeyboardInterrupt:
+        raise SystemExit("reproduce: interrupted; finished runs are kept, rerun the same "
+                         "command to resume") from None  # fmt: skip

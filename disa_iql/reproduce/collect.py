@@ -1,0 +1,92 @@
+"""Finished runs of a grid, read back from their run directories (``results.json``,
+``metrics.csv``, ``eval/trajectories.npz``)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from disa_iql.train.config import run_name
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One column of a table in one setting: an algorithm (and DiSA-IQL's penalty) on a task."""
+
+    task: str
+    algo: str  # the algorithm's registry name (``algo.name``), e.g. ``cql`` for ``cql_fast``
+    penalty: str
+
+    def run_dir(self, sweep_dir: Path, seed: int) -> Path:
+        return sweep_dir / self.task / f"{run_name(self.algo, self.penalty)}_seed{seed}"
+
+
+@dataclass
+class Run:
+    """The outputs of one finished run."""
+
+    seed: int
+    path: Path
+    metrics: dict[str, float]  # final evaluation (500 goals): success_rate, average_return, ...
+    curve: list[dict[str, float]]  # periodic evaluations: step, eval_success_rate, ...
+    train_s: float
+
+
+@dataclass
+class CellRuns:
+    cell: Cell
+    runs: list[Run] = field(default_factory=list)
+    missing: list[int] = field(default_factory=list)  # seeds without a finished run
+
+    def values(self, metric: str) -> np.ndarray:
+        """``metric`` of every finished seed, [n_runs]."""
+        return np.array([r.metrics[metric] for r in self.runs], dtype=np.float64)
+
+
+def read_curve(metrics_csv: Path) -> list[dict[str, float]]:
+    """The periodic-evaluation rows of a run's ``metrics.csv`` (steps ascending)."""
+    if not metrics_csv.exists():
+        return []
+    with metrics_csv.open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get("eval_success_rate")]
+    return [
+        {k: float(v) for k, v in r.items() if k == "step" or k.startswith("eval_")} for r in rows
+    ]
+
+
+def read_run(path: Path, seed: int) -> Run | None:
+    """The run in ``path``, or ``None`` when it has not finished (no ``results.json``)."""
+    results_file = path / "results.json"
+    if not results_file.exists():
+        return None
+    results: dict[str, Any] = json.loads(results_file.read_text())
+    timing = results.get("timing", {})
+    return Run(seed, path, results["metrics"], read_curve(path / "metrics.csv"),
+               float(timing.get("train_s_this_launch", 0.0)))  # fmt: skip
+
+
+def collect(sweep_dir: Path, cells: list[Cell], seeds: list[int]) -> dict[Cell, CellRuns]:
+    """The finished runs of every cell and seed (unfinished ones listed as missing)."""
+    out: dict[Cell, CellRuns] = {}
+    for cell in cells:
+        found = CellRuns(cell)
+        for seed in seeds:
+            run = read_run(cell.run_dir(sweep_dir, seed), seed)
+            if run is None:
+                found.missing.append(seed)
+            else:
+                found.runs.append(run)
+        out[cell] = found
+    return out
+
+
+def load_trajectories(run: Run) -> dict[str, np.ndarray]:
+    """The final evaluation's episodes of ``run`` (``goals`` [E, 2], ``com`` [E, T+1, 2],
+    ``success`` [E], ...; metres)."""
+    with np.load(run.path / "eval" / "trajectories.npz") as data:
+        return {k: data[k] for k in data.files}

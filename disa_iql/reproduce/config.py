@@ -1,0 +1,58 @@
+"""Structured configs of the reproduction app (``conf/reproduce.yaml``, group ``profile``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+#: every penalty kind of the registry, `none` (alpha = 0) included
+ALL_PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
+
+
+class What(Enum):
+    tables = "tables"
+    ablation = "ablation"
+
+
+@dataclass
+class ProfileConfig:
+    """How big the reproduction is: datasets, schedule (an ``experiment`` config) and seeds."""
+
+    name: str = MISSING
+    experiment: str = MISSING  # a config of conf/experiment (steps, evaluation schedule)
+    episodes: int = MISSING  # episodes per dataset
+    data_dir: str = MISSING  # datasets <data_dir>/in_dist and <data_dir>/ood (reused if present)
+    seeds: list[int] = MISSING
+    algos: list[str] = MISSING  # configs of conf/algo, one per table column
+    tasks: list[str] = field(default_factory=lambda: ["in_dist", "ood"])
+    penalty: str = "count"  # DiSA-IQL's penalty in the tables (the paper's choice)
+    results_dir: str = "results"
+    logger: str = "wandb_offline"  # a config of conf/logger
+    train_overrides: list[str] = field(default_factory=list)  # appended to every training job
+    ablation_task: str = "ood"
+    ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))
+    ablation_seeds: list[int] = MISSING
+
+
+@dataclass
+class ReproduceConfig:
+    profile: ProfileConfig = MISSING
+    what: What = What.tables
+    runs_dir: str = "multirun/train"
+    behavior_checkpoint: str | None = None
+    n_jobs: int = -1
+    report_only: bool = False
+    bootstrap_samples: int = 10_000
+    trajectory_episodes: int = 12
+
+
+def register_reproduce_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="reproduce_schema", node=ReproduceConfig)
+    cs.store(group="profile", name="profile_schema", node=ProfileConfig)
+
+
+register_reproduce_configs()

@@ -1,0 +1,131 @@
+"""Figures of the report: goal regions, training curves, trajectories, the ablation chart."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Wedge  # noqa: E402
+
+from disa_iql.evaluate import evaluation_goals  # noqa: E402
+from disa_iql.reproduce.collect import CellRuns, load_trajectories  # noqa: E402
+from disa_iql.reproduce.paper import ALGO_LABELS  # noqa: E402
+from disa_iql.reproduce.stats import Estimate  # noqa: E402
+from envs.goals import GOAL_REGIONS  # noqa: E402
+from envs.render import draw_rollout  # noqa: E402
+
+#: training-data goal region of each task (DESIGN.md 3)
+TASK_REGIONS = {"in_dist": "full", "ood": "left"}
+TASK_LABELS = {"in_dist": "in-distribution", "ood": "out-of-distribution"}
+CURVES = (
+    ("eval_success_rate", "success rate", 100.0),
+    ("eval_average_return", "average return", 1.0),
+)
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_goal_regions(path: Path, tasks: list[str], n_goals: int,
+                      radius_range: tuple[float, float] = (0.3, 0.8)) -> Path:  # fmt: skip
+    """Per task: the goal region of its training data (shaded) and the ``n_goals`` fixed
+    evaluation goals, marked seen (inside the data's region) or unseen."""
+    goals = evaluation_goals(n_goals).numpy()
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 4.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        start, width = GOAL_REGIONS[TASK_REGIONS[task]]
+        ax.add_patch(Wedge((0, 0), radius_range[1], np.degrees(start), np.degrees(start + width),
+                           width=radius_range[1] - radius_range[0], color="tab:blue", alpha=0.15,
+                           label="training-data goals"))  # fmt: skip
+        seen = np.ones(len(goals), bool) if TASK_REGIONS[task] == "full" else goals[:, 0] < 0
+        ax.scatter(*goals[seen].T, s=6, c="tab:blue", label="test goal, seen region")
+        if (~seen).any():
+            ax.scatter(*goals[~seen].T, s=6, c="tab:orange", label="test goal, unseen region")
+        ax.plot(0, 0, "k^", ms=7, label="start")
+        ax.set(aspect="equal", xlim=(-0.9, 0.9), ylim=(-0.9, 0.9), xlabel="x (m)", ylabel="y (m)",
+               title=f"{TASK_LABELS.get(task, task)}: {len(goals)} test goals")  # fmt: skip
+        ax.legend(loc="lower right", fontsize=7)
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path:
+    """Periodic evaluations against gradient steps: mean over seeds, band = min to max."""
+    tasks = list(by_task)
+    fig, axes = plt.subplots(len(tasks), len(CURVES), figsize=(10, 3.6 * len(tasks)), squeeze=False)
+    for row, task in zip(axes, tasks, strict=True):
+        for ax, (key, label, scale) in zip(row, CURVES, strict=True):
+            for cell_runs in by_task[task]:
+                curves = [r.curve for r in cell_runs.runs if r.curve]
+                if not curves:
+                    continue
+                n = min(len(c) for c in curves)
+                steps = np.array([p["step"] for p in curves[0][:n]])
+                values = np.array([[p[key] * scale for p in c[:n]] for c in curves])
+                (line,) = ax.plot(steps, values.mean(0), label=ALGO_LABELS[cell_runs.cell.algo])
+                ax.fill_between(steps, values.min(0), values.max(0), alpha=0.2,
+                                color=line.get_color())  # fmt: skip
+            ax.set(xlabel="gradient step", ylabel=label, title=f"{TASK_LABELS.get(task, task)}")
+            ax.grid(alpha=0.3)
+        row[0].legend(fontsize=8)
+    fig.suptitle("Periodic evaluation during training (mean over seeds, band: min to max)")
+    return _save(fig, path)
+
+
+def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes: int) -> Path:
+    """Rows: tasks; columns: algorithms. Each panel: ``n_episodes`` final-evaluation episodes of
+    the algorithm's first seed, the same goals in every panel (green: reached, red: missed)."""
+    tasks = list(by_task)
+    n_cols = max(len(v) for v in by_task.values())
+    fig, axes = plt.subplots(len(tasks), n_cols, figsize=(3.4 * n_cols, 3.5 * len(tasks)),
+                             squeeze=False)  # fmt: skip
+    for row, task in zip(axes, tasks, strict=True):
+        for ax, cell_runs in zip(row, by_task[task], strict=False):
+            name = f"{ALGO_LABELS[cell_runs.cell.algo]}, {TASK_LABELS.get(task, task)}"
+            if not cell_runs.runs:
+                ax.set_title(f"{name}: no finished run")
+                continue
+            run = cell_runs.runs[0]
+            ep = load_trajectories(run)
+            index = np.linspace(0, len(ep["goals"]) - 1, min(n_episodes, len(ep["goals"])))
+            for i in index.round().astype(int):
+                length = int(ep["steps"][i]) + 1
+                draw_rollout(
+                    ax, ep["com"][i, :length], ep["goals"][i], success=bool(ep["success"][i])
+                )
+            ax.set(aspect="equal", xlim=(-0.9, 0.9), ylim=(-0.9, 0.9),
+                   title=f"{name}\nseed {run.seed}: {run.metrics['success_rate']:.0%} of "
+                         f"{len(ep['goals'])} goals")  # fmt: skip
+            ax.title.set_fontsize(9)
+            ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_ablation(path: Path, labels: list[str], groups: dict[str, list[Estimate | None]],
+                  ylabel: str, title: str) -> Path:  # fmt: skip
+    """Grouped bars: one group per penalty, one bar per entry of ``groups`` (mean, 95% CI)."""
+    fig, ax = plt.subplots(figsize=(1.4 * len(labels) + 2, 4))
+    width = 0.8 / len(groups)
+    x = np.arange(len(labels))
+    for k, (name, estimates) in enumerate(groups.items()):
+        mean = np.array([np.nan if e is None else e.mean for e in estimates])
+        err = np.array(
+            [[0, 0] if e is None else [e.mean - e.low, e.high - e.mean] for e in estimates]
+        ).T
+        ax.bar(
+            x + (k - (len(groups) - 1) / 2) * width, mean, width, yerr=err, capsize=3, label=name
+        )
+    ax.set_xticks(x, labels)
+    ax.set(ylabel=ylabel, title=title)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)

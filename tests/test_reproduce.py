@@ -1,0 +1,202 @@
+"""`make reproduce-tables` / `make ablate-penalties`: statistics, tables, the readings, configs,
+and the smoke profile end to end (datasets from the shipped checkpoint, the grid as one Hydra
+multirun, report, LaTeX and figures), including the reuse of finished datasets and runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+
+from disa_iql.reproduce.collect import Cell, CellRuns, Run
+from disa_iql.reproduce.grid import ReproduceError, existing_dataset, training_command
+from disa_iql.reproduce.report import reading
+from disa_iql.reproduce.stats import bootstrap_ci
+from disa_iql.reproduce.tables import paper_table, to_latex, to_markdown
+from disa_iql.train.app import CONFIG_DIR
+
+NUMBER = r"-?\d+(\.\d+)?"
+CELL = re.compile(rf"^{NUMBER} \[{NUMBER}, {NUMBER}\]$")
+
+
+def cell_runs(task: str, algo: str, success: list[float]) -> CellRuns:
+    """Synthetic finished runs with the given success rates (one per seed)."""
+    runs = []
+    for seed, s in enumerate(success):
+        metrics = {"success_rate": s, "average_return": 40 * s, "average_steps": 150 - 100 * s}
+        runs.append(Run(seed, Path("."), metrics, [], 0.0))
+    return CellRuns(Cell(task, algo, "count"), runs)
+
+
+def test_bootstrap_ci_mean_and_bounds():
+    one = bootstrap_ci(np.array([0.7]))
+    assert (one.mean, one.low, one.high, one.n) == (0.7, 0.7, 0.7, 1)
+    est = bootstrap_ci(np.array([0.0, 1.0]), samples=20_000)
+    assert est.mean == 0.5
+    # resampled means of two values are 0, 0.5 or 1 with probabilities 1/4, 1/2, 1/4
+    assert (est.low, est.high) == (0.0, 1.0)
+    est = bootstrap_ci(np.array([0.2, 0.4, 0.6]))
+    assert est.mean == pytest.approx(0.4)
+    assert 0.2 <= est.low < est.mean < est.high <= 0.6
+    assert bootstrap_ci(np.array([0.2, 0.4, 0.6])) == est  # seeded: reproducible
+    with pytest.raises(ValueError, match="non-finite"):
+        bootstrap_ci(np.array([0.1, np.nan]))
+
+
+def test_paper_table_markdown_and_latex_hold_ours_and_the_paper():
+    columns = [cell_runs("ood", a, [0.5, 0.6, 0.7]) for a in ("bc", "cql", "iql", "disa_iql")]
+    table = paper_table("ood", columns, samples=2000)
+    markdown = to_markdown(table)
+    assert markdown.splitlines()[0] == "| | BC | CQL | IQL | DiSA-IQL |"
+    ours = markdown.splitlines()[2].split("|")[2:-1]
+    assert [c.strip().split(" ")[0] for c in ours] == ["60.0"] * 4
+    assert all(CELL.match(c.strip()) for c in ours)
+    assert "| success rate (%), paper | 58.8 | 33.2 | 75.8 | 91.2 |" in markdown
+    assert "| average steps, paper | 86 | 118 | 76 | 59 |" in markdown
+    latex = to_latex(table, "tab:ood")
+    assert "\\begin{tabular}{lrrrr}" in latex and "\\label{tab:ood}" in latex
+    assert "success rate (\\%), paper & 58.8 & 33.2 & 75.8 & 91.2 \\\\" in latex
+
+
+def test_reading_states_reproduced_and_not_reproduced_pairs():
+    success = {"bc": [0.90, 0.92, 0.94], "cql": [0.95, 0.96, 0.97], "iql": [0.50, 0.70, 0.60],
+               "disa_iql": [0.99, 1.0, 0.98]}  # fmt: skip
+    cells = [cell_runs("in_dist", algo, values) for algo, values in success.items()]
+    text = "\n".join(reading("in_dist", cells, samples=2000))
+    assert "ours DiSA-IQL > CQL > BC > IQL; paper DiSA-IQL > BC > IQL > CQL (different" in text
+    assert (
+        "DiSA-IQL above IQL (paper 100.0 vs 93.3 %): reproduced (99.0 vs 60.0 %, CIs separate)"
+        in text
+    )
+    assert (
+        "BC above CQL (paper 99.2 vs 65.8 %): **not reproduced** (92.0 vs 96.0 %, CIs separate)"
+        in text
+    )
+    assert "DiSA-IQL -1.0, BC -7.2, IQL -33.3, CQL +30.2" in text
+
+
+def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):
+    assert not existing_dataset(tmp_path / "none", 10)
+    path = tmp_path / "ds"
+    path.mkdir()
+    with pytest.raises(ReproduceError, match="no finished dataset"):
+        existing_dataset(path, 10)
+    (path / "metadata.json").write_text(json.dumps({"complete": True, "n_episodes": 10}))
+    assert existing_dataset(path, 10)
+    with pytest.raises(ReproduceError, match="holds 10 episodes but the profile asks for 20"):
+        existing_dataset(path, 20)
+
+
+@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+def test_profiles_compose_into_one_training_multirun(profile):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("reproduce", overrides=[f"profile={profile}"])
+        with pytest.raises(ConfigCompositionException, match="profile.seedz"):
+            compose("reproduce", overrides=[f"profile={profile}", "profile.seedz=[0]"])
+    p = cfg.profile
+    command = training_command(p, "runs", 2, tasks=list(p.tasks), algos=list(p.algos),
+                               penalties=[p.penalty], seeds=list(p.seeds))  # fmt: skip
+    assert command[2:4] == ["disa_iql.train", "-m"]
+    assert f"algo={','.join(p.algos)}" in command and "task=in_dist,ood" in command
+    assert f"seed={','.join(map(str, p.seeds))}" in command
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        swept = ("hydra.", "algo=", "task=", "seed=", "penalty=")
+        fixed = [a for a in command[4:] if not a.startswith(swept)]
+        train = compose("train", overrides=[*fixed, "algo=cql_fast", "task=ood", "seed=0"])
+    assert train.task.dataset.endswith(f"{Path(p.data_dir).name}/ood")
+    assert train.experiment.name == p.experiment
+
+
+def _reproduce(tmp_path: Path, *args: str) -> str:
+    paths = [f"profile.data_dir={tmp_path / 'data'}", f"runs_dir={tmp_path / 'runs'}",
+             f"profile.results_dir={tmp_path / 'results'}"]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "disa_iql.reproduce",
+        "profile=smoke",
+        *paths,
+        "n_jobs=2",
+        *args,
+    ]
+    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=900,
+                          env={**os.environ, "WANDB_SILENT": "true"})  # fmt: skip
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-4000:]
+    return output
+
+
+def _table_cells(markdown: str) -> list[str]:
+    rows = [ln for ln in markdown.splitlines() if ln.startswith("| ") and ", ours |" in ln]
+    return [c.strip() for row in rows for c in row.split("|")[2:-1]]
+
+
+def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
+    output = _reproduce(tmp_path)
+    results = tmp_path / "results"
+    report = (results / "REPORT.md").read_text()
+    for title in ("Table I: in-distribution", "Table II: out-of-distribution", "Table II by half"):
+        assert title in report
+    for stem, n_cells in (("table1_in_dist", 12), ("table2_ood", 12), ("table2_ood_halves", 24)):
+        cells = _table_cells((results / f"{stem}.md").read_text())
+        assert len(cells) == n_cells and all(CELL.match(c) for c in cells), cells
+        latex = (results / f"{stem}.tex").read_text()
+        assert latex.count("ours &") == n_cells // 4 and "missing" not in latex
+        assert "\\toprule" in latex
+    assert "paper | 99.2 | 65.8 | 93.3 | 100.0 |" in report  # the paper's values beside ours
+    assert "Success-rate ordering: ours" in report and "Reading:" in report
+    for figure in ("goal_regions", "training_curves", "trajectories"):
+        png = results / "figures" / f"{figure}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{figure}.png" in report
+    tables = json.loads((results / "tables.json").read_text())
+    assert all(
+        e is not None and e["n"] == 2 for t in tables.values() for r in t["rows"] for e in r["ours"]
+    )
+    runs_csv = (results / "runs.csv").read_text().splitlines()
+    assert len(runs_csv) == 1 + 16 and "right_success_rate" in runs_csv[0]
+    assert "algo=cql_fast,disa_iql,iql,bc" in output
+
+    again = _reproduce(tmp_path)  # datasets and all 16 runs are reused, not recomputed
+    assert again.count("present (40 episodes), reused") == 2
+    assert again.count("is complete (step 100); results.json kept") == 16
+
+    output = _reproduce(tmp_path, "what=ablation")
+    ablation = (results / "ABLATION.md").read_text()
+    assert output.count("is complete (step 100)") == 1  # count: shared with the tables' grid
+    rows = [
+        ln
+        for ln in ablation.splitlines()
+        if re.match(r"\| (none|count|tv|kl|chi2|wasserstein) \|", ln)
+    ]
+    assert [r.split("|")[1].strip() for r in rows] == [
+        "none",
+        "count",
+        "tv",
+        "kl",
+        "chi2",
+        "wasserstein",
+    ]
+    assert all(CELL.match(c.strip()) for r in rows for c in r.split("|")[2:-1])
+    assert (results / "figures" / "ablation.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_laptop_schedule_sets_every_learning_rate_and_cql_fast_samples_ten_actions():
+    from disa_iql.train.config import apply_experiment_learning_rate
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        iql = compose("train", overrides=["experiment=laptop", "algo=iql"])
+        cql = compose("train", overrides=["experiment=laptop", "algo=cql_fast"])
+        default = compose("train", overrides=["algo=disa_iql"])
+    apply_experiment_learning_rate(iql)
+    assert (iql.algo.lr_actor, iql.algo.lr_qvalue, iql.algo.lr_value) == (3e-4, 3e-4, 3e-4)
+    assert (cql.algo.name, cql.algo.num_random, cql.algo.min_q_weight) == ("cql", 10, 0.5)
+    apply_experiment_learning_rate(default)  # learning_rate: null keeps the algo's rates
+    assert (default.algo.lr_actor, default.algo.lr_value) == (1e-4, 1e-4)
