@@ -71,6 +71,7 @@ def test_reading_states_reproduced_and_not_reproduced_pairs():
                "disa_iql": [0.99, 1.0, 0.98]}  # fmt: skip
     cells = [cell_runs("in_dist", algo, values) for algo, values in success.items()]
     text = "\n".join(reading("in_dist", cells, samples=2000))
+    assert "**4 of the paper's 6 pairwise success-rate orderings reproduced**, 4 of them" in text
     assert "ours DiSA-IQL > CQL > BC > IQL; paper DiSA-IQL > BC > IQL > CQL (different" in text
     assert (
         "DiSA-IQL above IQL (paper 100.0 vs 93.3 %): reproduced (99.0 vs 60.0 %, CIs separate)"

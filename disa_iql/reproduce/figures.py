@@ -99,9 +99,8 @@ def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes
             index = np.linspace(0, len(ep["goals"]) - 1, min(n_episodes, len(ep["goals"])))
             for i in index.round().astype(int):
                 length = int(ep["steps"][i]) + 1
-                draw_rollout(
-                    ax, ep["com"][i, :length], ep["goals"][i], success=bool(ep["success"][i])
-                )
+                draw_rollout(ax, ep["com"][i, :length], ep["goals"][i], body=ep["body"][i],
+                             success=bool(ep["success"][i]))  # fmt: skip
             ax.set(aspect="equal", xlim=(-0.9, 0.9), ylim=(-0.9, 0.9),
                    title=f"{name}\nseed {run.seed}: {run.metrics['success_rate']:.0%} of "
                          f"{len(ep['goals'])} goals")  # fmt: skip

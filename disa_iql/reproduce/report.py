@@ -130,7 +130,7 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
     def names(order: list[str]) -> str:
         return " > ".join(ALGO_LABELS[a] for a in order)
 
-    lines = []
+    lines, reproduced, separated, pairs = [], 0, 0, 0
     paper_order, our_order = _order(paper), _order({k: ours[k].mean for k in paper})
     same = "the same as" if paper_order == our_order else "different from"
     lines.append(f"Success-rate ordering: ours {names(our_order)}; paper {names(paper_order)} "
@@ -138,6 +138,9 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
     for i, a in enumerate(paper_order):
         for b in paper_order[i + 1 :]:
             ea, eb = ours[a], ours[b]
+            pairs += 1
+            reproduced += ea.mean > eb.mean
+            separated += ea.low > eb.high
             if ea.mean == eb.mean:
                 verdict = f"**not reproduced**: tied at {ea.mean:.1f} %"
             elif ea.mean > eb.mean:
@@ -150,7 +153,9 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
                          f"(paper {paper[a]:.1f} vs {paper[b]:.1f} %): {verdict}.")  # fmt: skip
     gaps = ", ".join(f"{ALGO_LABELS[a]} {ours[a].mean - paper[a]:+.1f}" for a in paper_order)
     lines.append(f"Our success rate minus the paper's, in points: {gaps}.")
-    return lines
+    summary = (f"**{reproduced} of the paper's {pairs} pairwise success-rate orderings "
+               f"reproduced**, {separated} of them with separated 95% CIs.")  # fmt: skip
+    return [summary, *lines]
 
 
 def half_reading(cells: list[CellRuns], samples: int) -> list[str]:
@@ -245,6 +250,11 @@ def write_report(out: Path, ctx: ReportContext, by_task: dict[str, list[CellRuns
               "- `runs.csv`: every run's final metrics (all 500 goals, per half for OOD);",
               "- `tables.json`: every table cell (mean, low, high, n) and the paper's value;",
               "- `*.md`, `*.tex`: each table alone.", ""]  # fmt: skip
+    if (out / "ABLATION.md").exists():
+        lines += [
+            "The penalty ablation (`make ablate-penalties`) is in [ABLATION.md](ABLATION.md).",
+            "",
+        ]
     write_runs_csv(out / "runs.csv", all_cells)
     payload = {k: table_json(t) for k, t in tables.items()}
     if halves is not None:
