@@ -85,15 +85,22 @@ def test_reading_states_reproduced_and_not_reproduced_pairs():
 
 
 def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):
-    assert not existing_dataset(tmp_path / "none", 10)
+    assert not existing_dataset(tmp_path / "none", 10, "abc")
     path = tmp_path / "ds"
     path.mkdir()
     with pytest.raises(ReproduceError, match="no finished dataset"):
-        existing_dataset(path, 10)
-    (path / "metadata.json").write_text(json.dumps({"complete": True, "n_episodes": 10}))
-    assert existing_dataset(path, 10)
+        existing_dataset(path, 10, "abc")
+    metadata = {
+        "complete": True,
+        "n_episodes": 10,
+        "behavior": {"kind": "checkpoint", "sha256": "abc"},
+    }
+    (path / "metadata.json").write_text(json.dumps(metadata))
+    assert existing_dataset(path, 10, "abc")
     with pytest.raises(ReproduceError, match="holds 10 episodes but the profile asks for 20"):
-        existing_dataset(path, 20)
+        existing_dataset(path, 20, "abc")
+    with pytest.raises(ReproduceError, match="another behaviour policy"):
+        existing_dataset(path, 10, "def")
 
 
 @pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
