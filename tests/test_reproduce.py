@@ -110,11 +110,15 @@ def test_profiles_compose_into_one_training_multirun(profile):
         with pytest.raises(ConfigCompositionException, match="profile.seedz"):
             compose("reproduce", overrides=[f"profile={profile}", "profile.seedz=[0]"])
     p = cfg.profile
-    command = training_command(p, "runs", 2, tasks=list(p.tasks), algos=list(p.algos),
+    command = training_command(p, "runs", "parallel", 2, tasks=list(p.tasks), algos=list(p.algos),
                                penalties=[p.penalty], seeds=list(p.seeds))  # fmt: skip
     assert command[2:4] == ["disa_iql.train", "-m"]
     assert f"algo={','.join(p.algos)}" in command and "task=in_dist,ood" in command
     assert f"seed={','.join(map(str, p.seeds))}" in command
+    assert "hydra/launcher=parallel" in command and "hydra.launcher.n_jobs=2" in command
+    slurm = training_command(p, "runs", "slurm", 2, tasks=["ood"], algos=["bc"], penalties=["count"],
+                             seeds=[0])  # fmt: skip
+    assert "hydra/launcher=slurm" in slurm and not any("n_jobs" in a for a in slurm)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         swept = ("hydra.", "algo=", "task=", "seed=", "penalty=")
         fixed = [a for a in command[4:] if not a.startswith(swept)]

@@ -56,7 +56,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         t0 = time.perf_counter()
         try:
             grid = dict(tasks=tasks, algos=algos, penalties=penalties, seeds=seeds)
-            run_command(training_command(profile, cfg.runs_dir, cfg.n_jobs, **grid))
+            run_command(training_command(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs, **grid))
         except ReproduceError as error:  # report what finished, then fail
             print(f"training failed: {error}; writing the report of the finished runs")
         grid_wall_s = time.perf_counter() - t0

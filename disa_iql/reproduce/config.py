@@ -43,6 +43,7 @@ class ReproduceConfig:
     what: What = What.tables
     runs_dir: str = "multirun/train"
     behavior_checkpoint: str | None = None
+    launcher: str = "parallel"  # a conf/hydra/launcher config: parallel, submitit, slurm, ray_local
     n_jobs: int = -1
     report_only: bool = False
     bootstrap_samples: int = 10_000
