@@ -116,8 +116,8 @@ def test_profiles_compose_into_one_training_multirun(profile):
     assert f"algo={','.join(p.algos)}" in command and "task=in_dist,ood" in command
     assert f"seed={','.join(map(str, p.seeds))}" in command
     assert "hydra/launcher=parallel" in command and "hydra.launcher.n_jobs=2" in command
-    slurm = training_command(p, "runs", "slurm", 2, tasks=["ood"], algos=["bc"], penalties=["count"],
-                             seeds=[0])  # fmt: skip
+    grid = {"tasks": ["ood"], "algos": ["bc"], "penalties": ["count"], "seeds": [0]}
+    slurm = training_command(p, "runs", "slurm", 2, **grid)
     assert "hydra/launcher=slurm" in slurm and not any("n_jobs" in a for a in slurm)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         swept = ("hydra.", "algo=", "task=", "seed=", "penalty=")
