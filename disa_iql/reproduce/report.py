@@ -48,6 +48,14 @@ class ReportContext:
     grid_wall_s: float | None  # wall time of this invocation's training step (None: skipped)
 
 
+def display_path(path: Path) -> str:
+    """``path`` relative to the working directory when inside it (reports stay portable)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def machine() -> str:
     """CPU model, core count, OS and torch version of this machine."""
     model = platform.processor() or "unknown CPU"
@@ -65,7 +73,7 @@ def write_runs_csv(path: Path, cells: list[CellRuns]) -> Path:
     """One row per finished run: identity, final metrics and training time."""
     rows = [
         {"task": c.cell.task, "algo": c.cell.algo, "penalty": c.cell.penalty, "seed": r.seed,
-         "train_s": round(r.train_s, 1), **r.metrics, "run_dir": str(r.path)}
+         "train_s": round(r.train_s, 1), **r.metrics, "run_dir": display_path(r.path)}
         for c in cells for r in c.runs
     ]  # fmt: skip
     fields = list(dict.fromkeys(k for r in rows for k in r))
@@ -198,7 +206,8 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{ctx.command}` "
         f"(profile `{p['name']}`), code version `{code_version()}`.", "",
         f"Machine: {machine()}.", "",
-        f"Runs: `{ctx.sweep_dir}` (experiment `{p['experiment']}`, seeds {list(p['seeds'])}, "
+        f"Runs: `{display_path(ctx.sweep_dir)}` (experiment `{p['experiment']}`, "
+        f"seeds {list(p['seeds'])}, "
         f"datasets in `{p['data_dir']}` with {p['episodes']} episodes each). {timing}.", "",
         f"Evaluation: the first {goals} of the fixed test goals (seed 3407; the paper uses "
         f"500), deterministic policy, at most {max_steps} steps, raw env rewards; failures "
