@@ -183,6 +183,15 @@ def _bullets(lines: list[str]) -> str:
     return "\n".join(f"- {ln}" for ln in lines)
 
 
+def notes(out: Path, name: str) -> list[str]:
+    """The hand-written commentary ``out/name`` (kept across regenerations), if there is one."""
+    path = out / name
+    if not path.exists():
+        return []
+    return [f"## Notes (hand-written, `{name}`; check them against the numbers above)", "",
+            path.read_text().strip(), ""]  # fmt: skip
+
+
 def write_table_files(out: Path, stem: str, table: Table, label: str) -> str:
     """``<stem>.md`` and ``<stem>.tex`` in ``out``; returns the Markdown."""
     markdown = to_markdown(table)
@@ -252,6 +261,7 @@ def write_report(out: Path, ctx: ReportContext, by_task: dict[str, list[CellRuns
         "trajectories of each algorithm in each setting": plot_trajectories(
             figures / "trajectories.png", by_task, trajectory_episodes),
     }  # fmt: skip
+    lines += notes(out, "NOTES.md")
     lines += ["## Figures", ""]
     for caption, path in paths.items():
         lines += [f"### {caption.capitalize()}", "", f"![{caption}]({path.relative_to(out)})", ""]
@@ -314,7 +324,7 @@ def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples
         others = ", ".join(f"`{x}`" for x in overlapping) or "no other penalty"
         lines += [f"Highest mean success: `{labels[best]}` ({b.mean:.1f} %); its 95% CI overlaps "
                   f"those of {others}.", ""]  # fmt: skip
-    lines += [f"![ablation]({chart.relative_to(out)})", ""]
+    lines += [f"![ablation]({chart.relative_to(out)})", "", *notes(out, "ABLATION_NOTES.md")]
     write_runs_csv(out / "ablation_runs.csv", cells)
     report = out / "ABLATION.md"
     report.write_text("\n".join(lines))
