@@ -21,8 +21,9 @@ from envs.render import draw_rollout  # noqa: E402
 #: training-data goal region of each task (DESIGN.md 3)
 TASK_REGIONS = {"in_dist": "full", "ood": "left"}
 TASK_LABELS = {"in_dist": "in-distribution", "ood": "out-of-distribution"}
+ALGO_COLORS = {"bc": "tab:blue", "cql": "tab:orange", "iql": "tab:green", "disa_iql": "tab:red"}
 CURVES = (
-    ("eval_success_rate", "success rate", 100.0),
+    ("eval_success_rate", "success rate (%)", 100.0),
     ("eval_average_return", "average return", 1.0),
 )
 
@@ -71,9 +72,10 @@ def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path
                 n = min(len(c) for c in curves)
                 steps = np.array([p["step"] for p in curves[0][:n]])
                 values = np.array([[p[key] * scale for p in c[:n]] for c in curves])
-                (line,) = ax.plot(steps, values.mean(0), label=ALGO_LABELS[cell_runs.cell.algo])
-                ax.fill_between(steps, values.min(0), values.max(0), alpha=0.2,
-                                color=line.get_color())  # fmt: skip
+                algo = cell_runs.cell.algo
+                color = ALGO_COLORS.get(algo)
+                ax.plot(steps, values.mean(0), label=ALGO_LABELS[algo], color=color)
+                ax.fill_between(steps, values.min(0), values.max(0), alpha=0.2, color=color)
             ax.set(xlabel="gradient step", ylabel=label, title=f"{TASK_LABELS.get(task, task)}")
             ax.grid(alpha=0.3)
         row[0].legend(fontsize=8)
