@@ -165,6 +165,7 @@ def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
         assert "\\toprule" in latex
     assert "paper | 99.2 | 65.8 | 93.3 | 100.0 |" in report  # the paper's values beside ours
     assert "Success-rate ordering: ours" in report and "Reading:" in report
+    assert "wall time of the last training step (`python -m disa_iql.reproduce profile=sm" in report
     for figure in ("goal_regions", "training_curves", "trajectories"):
         png = results / "figures" / f"{figure}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{figure}.png" in report

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 import shlex
 import time
 from pathlib import Path
@@ -25,6 +26,7 @@ from disa_iql.reproduce.grid import (
 )
 from disa_iql.reproduce.paper import ALGO_LABELS
 from disa_iql.reproduce.report import ReportContext, write_ablation, write_report
+from disa_iql.runinfo import write_json
 from disa_iql.train.app import CONFIG_DIR
 
 ALGO_DIR = Path(CONFIG_DIR) / "algo"
@@ -49,7 +51,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     seeds = list(profile.ablation_seeds if ablation else profile.seeds)
     names = sorted({algo_name(a) for a in algos}, key=list(ALGO_LABELS).index)  # paper's order
     sweep = sweep_dir(cfg.runs_dir, profile)
-    grid_wall_s = None
+    timing_file = sweep / f"wall_time_{cfg.what.name}.json"
     if not cfg.report_only:
         checkpoint = Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve()
         ensure_datasets(profile, checkpoint, tasks)
@@ -59,9 +61,12 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
             run_command(training_command(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs, **grid))
         except ReproduceError as error:  # report what finished, then fail
             print(f"training failed: {error}; writing the report of the finished runs")
-        grid_wall_s = time.perf_counter() - t0
+        finished = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        wall = {"wall_s": time.perf_counter() - t0, "finished": finished, "command": command}
+        write_json(timing_file, wall)
 
-    ctx = ReportContext(OmegaConf.to_container(profile, resolve=True), command, sweep, grid_wall_s)
+    grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
+    ctx = ReportContext(OmegaConf.to_container(profile, resolve=True), command, sweep, grid_timing)
     out = Path(profile.results_dir).resolve()
     if ablation:
         cells = [Cell(tasks[0], "disa_iql", p) for p in penalties]

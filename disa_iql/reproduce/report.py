@@ -45,7 +45,7 @@ class ReportContext:
     profile: dict[str, Any]  # the resolved profile config
     command: str
     sweep_dir: Path
-    grid_wall_s: float | None  # wall time of this invocation's training step (None: skipped)
+    grid_timing: dict[str, Any] | None  # last training step: wall_s, finished, command
 
 
 def display_path(path: Path) -> str:
@@ -99,10 +99,10 @@ def deviations(profile: dict[str, Any], cells: list[CellRuns]) -> list[str]:
     """How this profile differs from the paper's protocol (read from the runs' configs)."""
     out = []
     if profile["episodes"] != PAPER_SETUP["episodes"]:
-        out.append(f"{profile['episodes']} episodes per dataset (paper: 50 000)")
+        out.append(f"{profile['episodes']:,} episodes per dataset (paper: 50,000)")
     steps = run_setting(cells, "experiment.steps")
     if steps is not None and steps != PAPER_SETUP["steps"]:
-        out.append(f"{steps} gradient steps per run (paper: 60 000)")
+        out.append(f"{steps:,} gradient steps per run (paper: 60,000)")
     if len(profile["seeds"]) != PAPER_SETUP["seeds"]:
         out.append(f"{len(profile['seeds'])} seeds (our paper profile: 5)")
     rate = run_setting(cells, "experiment.learning_rate")
@@ -205,9 +205,13 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
     p = ctx.profile
     compute = sum(r.train_s for c in cells for r in c.runs) / 60
     timing = f"Training time summed over the runs' last launches: {compute:.1f} min"
-    if ctx.grid_wall_s is not None:
-        timing += f"; wall time of this invocation's training step: {ctx.grid_wall_s / 60:.1f} min"
+    if ctx.grid_timing is not None:
+        t = ctx.grid_timing
+        timing += (f"; wall time of the last training step (`{t['command']}`, finished "
+                   f"{t['finished']}): {t['wall_s'] / 60:.1f} min")  # fmt: skip
     goals = run_setting(cells, "experiment.final_eval_goals")
+    which_goals = (f"the first {goals} of the paper's 500 fixed test goals (seed 3407)"
+                   if goals != 500 else "the paper's 500 fixed test goals (seed 3407)")  # fmt: skip
     max_steps = run_setting(cells, "experiment.eval_max_steps")
     missing = [f"{c.cell.task}/{c.cell.algo} seeds {c.missing}" for c in cells if c.missing]
     lines = [
@@ -217,11 +221,10 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"Machine: {machine()}.", "",
         f"Runs: `{display_path(ctx.sweep_dir)}` (experiment `{p['experiment']}`, "
         f"seeds {list(p['seeds'])}, "
-        f"datasets in `{p['data_dir']}` with {p['episodes']} episodes each). {timing}.", "",
-        f"Evaluation: the first {goals} of the fixed test goals (seed 3407; the paper uses "
-        f"500), deterministic policy, at most {max_steps} steps, raw env rewards; failures "
-        f"count {max_steps} steps. Ours: mean over {len(p['seeds'])} seeds and the 95% "
-        "percentile-bootstrap confidence interval of that mean (coarse with few seeds: never "
+        f"datasets in `{p['data_dir']}` with {p['episodes']:,} episodes each). {timing}.", "",
+        f"Evaluation: {which_goals}, deterministic policy, at most {max_steps} steps, raw env "
+        f"rewards; failures count {max_steps} steps. Ours: mean over {len(p['seeds'])} seeds "
+        "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few seeds: never "
         "wider than [min, max] over seeds).", "",
     ]  # fmt: skip
     if missing:
