@@ -224,8 +224,8 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"datasets in `{p['data_dir']}` with {p['episodes']:,} episodes each). {timing}.", "",
         f"Evaluation: {which_goals}, deterministic policy, at most {max_steps} steps, raw env "
         f"rewards; failures count {max_steps} steps. Ours: mean over {len(p['seeds'])} seeds "
-        "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few seeds: never "
-        "wider than [min, max] over seeds).", "",
+        "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few "
+        "seeds: never wider than [min, max] over seeds).", "",
     ]  # fmt: skip
     if missing:
         lines += ["**Missing runs** (cells marked `missing`): " + "; ".join(missing), ""]
