@@ -66,7 +66,8 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         write_json(timing_file, wall)
 
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
-    ctx = ReportContext(OmegaConf.to_container(profile, resolve=True), command, sweep, grid_timing)
+    config = OmegaConf.to_container(profile, resolve=True)
+    ctx = ReportContext(config, command, seeds, sweep, grid_timing)
     out = Path(profile.results_dir).resolve()
     if ablation:
         cells = [Cell(tasks[0], "disa_iql", p) for p in penalties]

@@ -44,6 +44,7 @@ class ReportContext:
 
     profile: dict[str, Any]  # the resolved profile config
     command: str
+    seeds: list[int]  # the seeds of this grid (``profile.seeds`` or ``profile.ablation_seeds``)
     sweep_dir: Path
     grid_timing: dict[str, Any] | None  # last training step: wall_s, finished, command
 
@@ -95,7 +96,7 @@ def run_setting(cells: list[CellRuns], key: str) -> Any:
     return None
 
 
-def deviations(profile: dict[str, Any], cells: list[CellRuns]) -> list[str]:
+def deviations(profile: dict[str, Any], seeds: list[int], cells: list[CellRuns]) -> list[str]:
     """How this profile differs from the paper's protocol (read from the runs' configs)."""
     out = []
     if profile["episodes"] != PAPER_SETUP["episodes"]:
@@ -103,8 +104,8 @@ def deviations(profile: dict[str, Any], cells: list[CellRuns]) -> list[str]:
     steps = run_setting(cells, "experiment.steps")
     if steps is not None and steps != PAPER_SETUP["steps"]:
         out.append(f"{steps:,} gradient steps per run (paper: 60,000)")
-    if len(profile["seeds"]) != PAPER_SETUP["seeds"]:
-        out.append(f"{len(profile['seeds'])} seeds (our paper profile: 5)")
+    if len(seeds) != PAPER_SETUP["seeds"]:
+        out.append(f"{len(seeds)} seeds (our paper profile: 5)")
     rate = run_setting(cells, "experiment.learning_rate")
     if rate is not None:
         out.append(f"every Adam learning rate {rate:g} (paper: 1e-4 for BC, IQL and DiSA-IQL, "
@@ -220,10 +221,10 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"(profile `{p['name']}`), code version `{code_version()}`.", "",
         f"Machine: {machine()}.", "",
         f"Runs: `{display_path(ctx.sweep_dir)}` (experiment `{p['experiment']}`, "
-        f"seeds {list(p['seeds'])}, "
+        f"seeds {list(ctx.seeds)}, "
         f"datasets in `{p['data_dir']}` with {p['episodes']:,} episodes each). {timing}.", "",
         f"Evaluation: {which_goals}, deterministic policy, at most {max_steps} steps, raw env "
-        f"rewards; failures count {max_steps} steps. Ours: mean over {len(p['seeds'])} seeds "
+        f"rewards; failures count {max_steps} steps. Ours: mean over {len(ctx.seeds)} seeds "
         "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few "
         "seeds: never wider than [min, max] over seeds).", "",
     ]  # fmt: skip
@@ -242,7 +243,7 @@ def write_report(out: Path, ctx: ReportContext, by_task: dict[str, list[CellRuns
     halves = half_table(by_task["ood"], samples) if "ood" in by_task else None
 
     lines = header("Reproduction of DiSA-IQL, Tables I and II", ctx, all_cells)
-    devs = deviations(ctx.profile, all_cells)
+    devs = deviations(ctx.profile, ctx.seeds, all_cells)
     lines += ["## Deviations from the paper's protocol", "",
               _bullets(devs) if devs else "None.", ""]  # fmt: skip
     stems = {"in_dist": "table1_in_dist", "ood": "table2_ood"}
@@ -315,6 +316,9 @@ def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples
                           f"DiSA-IQL penalties on {cells[0].cell.task} (mean, 95% CI)")  # fmt: skip
     task = cells[0].cell.task
     lines = header(f"DiSA-IQL penalty ablation on `{task}`", ctx, cells)
+    devs = deviations(ctx.profile, ctx.seeds, cells)
+    lines += ["## Deviations from the paper's protocol", "",
+              _bullets(devs) if devs else "None.", "", "## Results", ""]  # fmt: skip
     best = max((i for i in range(len(cells)) if est[metrics[0][1]][i] is not None),
                key=lambda i: est[metrics[0][1]][i].mean, default=None)  # fmt: skip
     lines += ["Every penalty kind of the registry (`none`: alpha = 0, i.e. IQL through the DiSA "
