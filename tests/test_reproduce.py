@@ -32,7 +32,7 @@ def cell_runs(task: str, algo: str, success: list[float]) -> CellRuns:
     runs = []
     for seed, s in enumerate(success):
         metrics = {"success_rate": s, "average_return": 40 * s, "average_steps": 150 - 100 * s}
-        runs.append(Run(seed, Path("."), metrics, [], 0.0))
+        runs.append(Run(seed, Path("."), metrics, [], 0.0, {}))
     return CellRuns(Cell(task, algo, "count"), runs)
 
 

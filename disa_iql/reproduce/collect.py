@@ -1,9 +1,8 @@
 """Finished runs of a grid, read back from their run directories (``results.json``,
-``metrics.csv``, ``eval/trajectories.npz``)."""
+``config.json``, ``metrics.json``, ``eval/trajectories.npz``)."""
 
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ class Run:
     metrics: dict[str, float]  # final evaluation (500 goals): success_rate, average_return, ...
     curve: list[dict[str, float]]  # periodic evaluations: step, eval_success_rate, ...
     train_s: float
+    config: dict[str, Any]  # the run's resolved config (``config.json``)
 
 
 @dataclass
@@ -48,14 +48,15 @@ class CellRuns:
         return np.array([r.metrics[metric] for r in self.runs], dtype=np.float64)
 
 
-def read_curve(metrics_csv: Path) -> list[dict[str, float]]:
-    """The periodic-evaluation rows of a run's ``metrics.csv`` (steps ascending)."""
-    if not metrics_csv.exists():
+def read_curve(metrics_json: Path) -> list[dict[str, float]]:
+    """The periodic-evaluation rows of a run's ``metrics.json`` (steps ascending)."""
+    if not metrics_json.exists():
         return []
-    with metrics_csv.open() as f:
-        rows = [r for r in csv.DictReader(f) if r.get("eval_success_rate")]
+    rows = json.loads(metrics_json.read_text())
     return [
-        {k: float(v) for k, v in r.items() if k == "step" or k.startswith("eval_")} for r in rows
+        {k: v for k, v in r.items() if k == "step" or k.startswith("eval_")}
+        for r in rows
+        if "eval_success_rate" in r
     ]
 
 
@@ -66,8 +67,9 @@ def read_run(path: Path, seed: int) -> Run | None:
         return None
     results: dict[str, Any] = json.loads(results_file.read_text())
     timing = results.get("timing", {})
-    return Run(seed, path, results["metrics"], read_curve(path / "metrics.csv"),
-               float(timing.get("train_s_this_launch", 0.0)))  # fmt: skip
+    return Run(seed, path, results["metrics"], read_curve(path / "metrics.json"),
+               float(timing.get("train_s_this_launch", 0.0)),
+               json.loads((path / "config.json").read_text()))  # fmt: skip
 
 
 def collect(sweep_dir: Path, cells: list[Cell], seeds: list[int]) -> dict[Cell, CellRuns]:

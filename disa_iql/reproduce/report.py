@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import os
 import platform
 import time
@@ -26,6 +25,7 @@ from disa_iql.reproduce.stats import Estimate
 from disa_iql.reproduce.tables import (
     Table,
     estimate,
+    format_estimate,
     half_table,
     paper_table,
     table_json,
@@ -86,10 +86,10 @@ def write_runs_csv(path: Path, cells: list[CellRuns]) -> Path:
 
 
 def run_setting(cells: list[CellRuns], key: str) -> Any:
-    """``key`` (dotted) of the first finished run's resolved config (``config.json``)."""
+    """``key`` (dotted) of the first finished run's resolved config."""
     for c in cells:
         for r in c.runs:
-            node: Any = json.loads((r.path / "config.json").read_text())
+            node: Any = r.config
             for part in key.split("."):
                 node = node.get(part) if isinstance(node, dict) else None
             return node
@@ -147,17 +147,19 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
     for i, a in enumerate(paper_order):
         for b in paper_order[i + 1 :]:
             ea, eb = ours[a], ours[b]
+            wins = ea.mean > eb.mean
+            apart = ea.low > eb.high if wins else eb.low > ea.high
             pairs += 1
-            reproduced += ea.mean > eb.mean
-            separated += ea.low > eb.high
+            reproduced += wins
+            separated += wins and apart
+            values = f"{ea.mean:.1f} vs {eb.mean:.1f} %"
             if ea.mean == eb.mean:
                 verdict = f"**not reproduced**: tied at {ea.mean:.1f} %"
-            elif ea.mean > eb.mean:
-                sep = "CIs separate" if ea.low > eb.high else "CIs overlap: not resolved"
-                verdict = f"reproduced ({ea.mean:.1f} vs {eb.mean:.1f} %, {sep})"
+            elif wins:
+                overlap = "overlap: not resolved"
+                verdict = f"reproduced ({values}, CIs {'separate' if apart else overlap})"
             else:
-                sep = "CIs separate" if eb.low > ea.high else "CIs overlap"
-                verdict = f"**not reproduced** ({ea.mean:.1f} vs {eb.mean:.1f} %, {sep})"
+                verdict = f"**not reproduced** ({values}, CIs {'separate' if apart else 'overlap'})"
             lines.append(f"{ALGO_LABELS[a]} above {ALGO_LABELS[b]} "
                          f"(paper {paper[a]:.1f} vs {paper[b]:.1f} %): {verdict}.")  # fmt: skip
     gaps = ", ".join(f"{ALGO_LABELS[a]} {ours[a].mean - paper[a]:+.1f}" for a in paper_order)
@@ -307,9 +309,7 @@ def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples
     head = "| penalty | " + " | ".join(m[1] for m in metrics) + " |"
     rows = [head, "|---" + "|---:" * len(metrics) + "|"]
     for i, name in enumerate(labels):
-        cells_txt = [("missing" if est[m[1]][i] is None else
-                      f"{est[m[1]][i].mean:.1f} [{est[m[1]][i].low:.1f}, {est[m[1]][i].high:.1f}]")
-                     for m in metrics]  # fmt: skip
+        cells_txt = [format_estimate(est[m[1]][i], 1) for m in metrics]
         rows.append(f"| {name} | " + " | ".join(cells_txt) + " |")
     chart = plot_ablation(out / "figures" / "ablation.png", labels,
                           {m[1]: est[m[1]] for m in metrics[:3]}, "success rate (%)",
