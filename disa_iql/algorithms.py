@@ -20,12 +20,20 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import BCLoss, LossModule, SoftUpdate
 
 from disa_iql.losses import DiSAIQLLoss, FusedCQLLoss, FusedIQLLoss
-from disa_iql.networks import NetworkConfig, action_spec, make_actor, make_qvalue, make_value
+from disa_iql.networks import (
+    PROBABILISTIC_HEADS,
+    NetworkConfig,
+    action_spec,
+    make_actor,
+    make_qvalue,
+    make_value,
+)
 from disa_iql.penalties import make_penalty
 
 
 class DeterministicPolicy(nn.Module):
-    """Evaluation policy: the actor in deterministic mode (TanhNormal's mode-like sample)."""
+    """Evaluation policy: the actor in deterministic mode (the head's evaluation action, see
+    :mod:`disa_iql.networks`)."""
 
     def __init__(self, actor: TensorDictModuleBase) -> None:
         super().__init__()
@@ -105,14 +113,21 @@ def _adam(groups: Mapping[str, tuple[nn.Module | list, float]]) -> torch.optim.A
 
 
 def _networks(cfg: Mapping[str, Any]) -> NetworkConfig:
-    return NetworkConfig(hidden_sizes=tuple(cfg["hidden_sizes"]))
+    """Network sizes and policy head of an algo config (checkpoints from before the policy
+    heads have no ``policy_head``: their actors were ``tanh_normal``)."""
+    head = cfg.get("policy_head", "tanh_normal")
+    head = getattr(head, "name", head)  # a PolicyHead enum or its name
+    return NetworkConfig(hidden_sizes=tuple(cfg["hidden_sizes"]), head=head)
 
 
 @register_algorithm("bc")
 def build_bc(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
-    """Behaviour cloning by negative log-likelihood of the dataset actions."""
-    actor = make_actor(obs_dim, act_dim, _networks(cfg))
-    loss = BCLoss(actor)
+    """Behaviour cloning: MSE to the dataset actions with the ``deterministic`` head (TorchRL
+    BCLoss ``loss_function="l2"``: mean over batch and action dimensions), negative
+    log-likelihood with a probabilistic head."""
+    nets = _networks(cfg)
+    actor = make_actor(obs_dim, act_dim, nets)
+    loss = BCLoss(actor, loss_function=None if nets.head in PROBABILISTIC_HEADS else "l2")
     optimizer = _adam({"actor": (loss.actor_network_params.values(True, True), cfg["lr_actor"])})
     return Algorithm("bc", loss, optimizer, None, DeterministicPolicy(actor))
 
@@ -122,6 +137,11 @@ def build_cql(cfg, obs_dim, act_dim, penalty_cfg=None) -> Algorithm:
     """Conservative Q-learning, CQL(H) (a torchrl CQLLoss subclass), with SAC's entropy
     temperature; ``precision`` is that of the sampled-action Q evaluations."""
     nets = _networks(cfg)
+    if nets.head != "tanh_normal":
+        raise ValueError(
+            f"algo.policy_head={nets.head!r}: CQL needs the tanh_normal head (it samples "
+            "policy actions in [-1, 1] with their density); set algo.policy_head=tanh_normal"
+        )
     actor = make_actor(obs_dim, act_dim, nets)
     loss = FusedCQLLoss(
         actor,

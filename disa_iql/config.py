@@ -8,8 +8,17 @@ Importing this module registers the schemas in Hydra's ``ConfigStore``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 
 from hydra.core.config_store import ConfigStore
+
+
+class PolicyHead(Enum):
+    """The actor heads of :mod:`disa_iql.networks` (a typo fails at composition)."""
+
+    tanh_normal = "tanh_normal"
+    gaussian_tanh_mean = "gaussian_tanh_mean"
+    deterministic = "deterministic"
 
 
 @dataclass
@@ -18,6 +27,8 @@ class AlgoConfig:
 
     name: str = "???"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    # tanh_normal | gaussian_tanh_mean | deterministic (disa_iql.networks; docs/baselines.md)
+    policy_head: PolicyHead = PolicyHead.gaussian_tanh_mean
     lr_actor: float = 1e-4
     total_steps: int = 60_000  # gradient steps of the run (T_max of DiSA's schedule)
     batch_size: int = 256
@@ -25,7 +36,10 @@ class AlgoConfig:
 
 @dataclass
 class BCConfig(AlgoConfig):
+    """MSE regression with the ``deterministic`` head; NLL with a probabilistic one."""
+
     name: str = "bc"
+    policy_head: PolicyHead = PolicyHead.deterministic
 
 
 @dataclass
@@ -41,7 +55,11 @@ class CriticConfig(AlgoConfig):
 
 @dataclass
 class CQLConfig(CriticConfig):
+    """CQL samples policy actions for its log-sum-exp with their density: a bounded-support
+    head is needed, so it keeps ``tanh_normal`` (as d3rlpy's and CORL's CQL do)."""
+
     name: str = "cql"
+    policy_head: PolicyHead = PolicyHead.tanh_normal
     lr_actor: float = 3e-4
     lr_qvalue: float = 3e-4
     lr_alpha: float = 3e-4

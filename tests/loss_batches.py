@@ -32,10 +32,12 @@ def make_batch(batch: int = 32, seed: int = 0, obs: int = OBS, act: int = ACT) -
     )
 
 
-def make_nets(obs: int = OBS, act: int = ACT, hidden=(32, 32), seed: int = 0):
-    """Small actor, Q and V networks (same builders as the library, narrower layers)."""
+def make_nets(
+    obs: int = OBS, act: int = ACT, hidden=(32, 32), seed: int = 0, head: str = "tanh_normal"
+):
+    """Small actor (policy ``head``), Q and V networks (the library's builders, narrower)."""
     torch.manual_seed(seed)
-    cfg = NetworkConfig(hidden_sizes=hidden)
+    cfg = NetworkConfig(hidden_sizes=hidden, head=head)
     return make_actor(obs, act, cfg), make_qvalue(obs, act, cfg), make_value(obs, cfg)
 
 

@@ -5,6 +5,7 @@ defaults:
 
 name: cql
 hidden_sizes: [256, 256]
+policy_head: tanh_normal  # tanh_normal | gaussian_tanh_mean | deterministic
 lr_actor: 3.0e-4
 lr_qvalue: 3.0e-4
 lr_alpha: 3.0e-4

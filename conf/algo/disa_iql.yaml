@@ -5,6 +5,7 @@ defaults:
 
 name: disa_iql
 hidden_sizes: [256, 256]
+policy_head: gaussian_tanh_mean  # tanh_normal | gaussian_tanh_mean | deterministic
 lr_actor: 1.0e-4
 lr_qvalue: 1.0e-4
 lr_value: 1.0e-4

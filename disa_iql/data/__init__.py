@@ -2,8 +2,9 @@
 
 >>> from disa_iql.data import open_dataset
 >>> ds = open_dataset("data/in_dist")            # validated, read-only
->>> rb = ds.replay_buffer(batch_size=256)        # TensorDictReplayBuffer, normalised samples
->>> batch = rb.sample()                          # action, next/reward in [-1, 1]
+>>> rb = ds.replay_buffer(batch_size=256)        # TensorDictReplayBuffer, preprocessed samples
+>>> batch = rb.sample()                          # actions in [-1, 1], rewards / (r_max - r_min),
+...                                              # standardised observations (Preprocess())
 """
 
 from disa_iql.data.generate import ExplorationNoise, collect, generate_dataset
@@ -11,18 +12,25 @@ from disa_iql.data.info import episode_summary, format_summary, plot_goal_covera
 from disa_iql.data.layout import FIELDS, KEYS, METADATA_FILE, DatasetError
 from disa_iql.data.normalize import (
     ACTION_CLIP,
-    NormalizeTransform,
+    ActionNormalize,
     NormStats,
     denormalize_action,
     normalize_action,
     normalize_reward,
 )
 from disa_iql.data.policies import BehaviorSource, checkpoint_source, scripted_source
+from disa_iql.data.preprocess import (
+    Preprocess,
+    TimeLimitAsTerminal,
+    observation_norm,
+    preprocess_transform,
+)
 from disa_iql.data.storage import OfflineDataset, ReadOnlyTensorStorage, open_dataset
 from disa_iql.data.validate import check_arrays, check_contents, read_metadata
 
 __all__ = [
     "ACTION_CLIP",
+    "ActionNormalize",
     "FIELDS",
     "KEYS",
     "METADATA_FILE",
@@ -30,9 +38,10 @@ __all__ = [
     "DatasetError",
     "ExplorationNoise",
     "NormStats",
-    "NormalizeTransform",
     "OfflineDataset",
+    "Preprocess",
     "ReadOnlyTensorStorage",
+    "TimeLimitAsTerminal",
     "check_arrays",
     "check_contents",
     "checkpoint_source",
@@ -43,8 +52,10 @@ __all__ = [
     "generate_dataset",
     "normalize_action",
     "normalize_reward",
+    "observation_norm",
     "open_dataset",
     "plot_goal_coverage",
+    "preprocess_transform",
     "read_metadata",
     "scripted_source",
 ]

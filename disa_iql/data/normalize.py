@@ -1,8 +1,8 @@
-"""Normalisation of DESIGN.md 3: actions to [-1, 1], rewards min-max to [-1, 1].
+"""Dataset statistics (DESIGN.md 3) and the action map to [-1, 1].
 
-``NormStats`` lives in ``metadata.json["normalization"]``; ``NormalizeTransform`` applies it to
-replay-buffer samples so training sees normalised actions and rewards (observations stay raw;
-their mean / std are recorded for algorithms that want them).
+``NormStats`` lives in ``metadata.json["normalization"]``: action bounds, reward range,
+observation mean / std. ``ActionNormalize`` maps replay-buffer actions to [-1, 1]; the reward,
+time-limit and observation choices are in :mod:`disa_iql.data.preprocess`.
 """
 
 from __future__ import annotations
@@ -84,32 +84,25 @@ class NormStats:
         )
 
 
-class NormalizeTransform(Transform):
-    """Replay-buffer transform: ``action`` to [-1+1e-5, 1-1e-5], ``("next", "reward")`` to [-1, 1].
+class ActionNormalize(Transform):
+    """Replay-buffer transform: ``action`` from env units to [-1+1e-5, 1-1e-5].
 
-    ``TensorDictReplayBuffer(storage=..., transform=NormalizeTransform(stats))`` or
-    ``OfflineDataset.replay_buffer()``; the stored data is untouched (samples are copies).
+    Rewards, time limits and observations are the business of
+    :func:`disa_iql.data.preprocess.preprocess_transform`, which starts with this transform;
+    the stored data is untouched (samples are copies).
     """
 
-    def __init__(
-        self,
-        stats: NormStats,
-        action_key: NestedKey | str = "action",
-        reward_key: NestedKey | str = ("next", "reward"),
-    ) -> None:
-        super().__init__(in_keys=[action_key, reward_key], out_keys=[action_key, reward_key])
+    def __init__(self, stats: NormStats, action_key: NestedKey | str = "action") -> None:
+        super().__init__(in_keys=[action_key], out_keys=[action_key])
         self.stats = stats
         self.register_buffer("action_low", torch.tensor(stats.action_low))
         self.register_buffer("action_high", torch.tensor(stats.action_high))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action_key, reward_key = self.in_keys
+        (action_key,) = self.in_keys
         action = tensordict.get(action_key)
         low, high = self.action_low.to(action), self.action_high.to(action)
         tensordict.set(action_key, normalize_action(action, low, high))
-        reward = tensordict.get(reward_key)
-        s = self.stats
-        tensordict.set(reward_key, normalize_reward(reward, s.reward_min, s.reward_max))
         return tensordict
 
     _call = forward

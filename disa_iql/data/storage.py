@@ -19,7 +19,8 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.envs import Transform
 
 from disa_iql.data.layout import FIELDS, key_name
-from disa_iql.data.normalize import NormalizeTransform, NormStats
+from disa_iql.data.normalize import NormStats
+from disa_iql.data.preprocess import Preprocess, preprocess_transform
 from disa_iql.data.validate import check_arrays, check_contents, read_metadata
 
 
@@ -66,9 +67,10 @@ class OfflineDataset:
     def n_episodes(self) -> int:
         return int(self.metadata["n_episodes"])
 
-    def normalizer(self) -> NormalizeTransform:
-        """Transform mapping samples' actions and rewards to [-1, 1] with this dataset's stats."""
-        return NormalizeTransform(self.stats)
+    def normalizer(self, preprocess: Preprocess | None = None) -> Transform:
+        """The transform of ``preprocess`` (default ``Preprocess()``) with this dataset's
+        statistics: actions to [-1, 1], rewards, time limits, observations."""
+        return preprocess_transform(self.stats, preprocess)
 
     def replay_buffer(
         self,
@@ -76,12 +78,14 @@ class OfflineDataset:
         normalize: bool = True,
         transform: Transform | None = None,
         generator: torch.Generator | None = None,
+        preprocess: Preprocess | None = None,
         **kwargs,
     ) -> TensorDictReplayBuffer:
         """A ``TensorDictReplayBuffer`` over the (read-only) data, uniform sampling by default.
 
-        ``normalize`` prepends ``normalizer()``; ``transform`` is appended after it; other
-        keyword arguments (``sampler``, ``prefetch``, ...) go to ``TensorDictReplayBuffer``.
+        ``normalize`` prepends ``normalizer(preprocess)``; ``transform`` is appended after it;
+        other keyword arguments (``sampler``, ``prefetch``, ...) go to
+        ``TensorDictReplayBuffer``.
         """
         buffer = TensorDictReplayBuffer(
             storage=ReadOnlyTensorStorage(self.data),
@@ -90,7 +94,7 @@ class OfflineDataset:
             **kwargs,
         )
         if normalize:
-            buffer.append_transform(self.normalizer())
+            buffer.append_transform(self.normalizer(preprocess))
         if transform is not None:
             buffer.append_transform(transform)
         return buffer

@@ -32,10 +32,13 @@ class FunctionalMLP:
     Args:
         network: a module holding one :class:`torchrl.modules.MLP` with ReLU activations (the
             builders of :mod:`disa_iql.networks`) or one ``nn.Linear``, and no other
-            parameters; parameter keys are resolved relative to ``network``.
+            parameters than those named in ``extra``; parameter keys are resolved relative to
+            ``network``.
+        extra: names (last component) of parameters outside the MLP that the caller reads
+            itself, e.g. ``log_std_param`` of a state-independent scale.
     """
 
-    def __init__(self, network: nn.Module) -> None:
+    def __init__(self, network: nn.Module, extra: Sequence[str] = ()) -> None:
         linears = [name for name, m in network.named_modules() if isinstance(m, nn.Linear)]
         mlps = [m for m in network.modules() if isinstance(m, MLP)]
         if len(mlps) > 1 or (not mlps and len(linears) != 1):
@@ -43,7 +46,8 @@ class FunctionalMLP:
         for layer in mlps[0].children() if mlps else ():
             if not isinstance(layer, nn.Linear | nn.ReLU):
                 raise TypeError(f"FunctionalMLP supports Linear/ReLU MLPs, got {layer}")
-        if len(list(network.parameters())) != 2 * len(linears):
+        others = [n for n, _ in network.named_parameters() if n.rsplit(".", 1)[-1] in extra]
+        if len(list(network.parameters())) != 2 * len(linears) + len(others):
             raise TypeError("the network has parameters outside its Linear layers")
         self.keys = [tuple(name.split(".")) for name in linears]
 

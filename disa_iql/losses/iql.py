@@ -9,9 +9,10 @@ from torch import Tensor
 from torchrl.objectives import IQLLoss
 from torchrl.objectives.utils import distance_loss
 
+from disa_iql.losses.actor_score import actor_score
 from disa_iql.losses.checks import check_finite
 from disa_iql.losses.functional import FunctionalMLP, cat_keys, ensemble_forward
-from disa_iql.losses.tanh_normal import TanhNormalActor, tanh_normal_log_prob
+from disa_iql.networks import PROBABILISTIC_HEADS, head_of
 
 _PARAM_NAMES = (
     "actor_network_params",
@@ -21,6 +22,19 @@ _PARAM_NAMES = (
     "target_qvalue_network_params",
     "target_value_network_params",
 )
+
+
+def weight_diagnostics(weight: Tensor, value: Tensor) -> dict[str, Tensor]:
+    """Logged (never optimised) scalars of the actor's advantage weights ``[B]`` and V(s)
+    ``[B]``: ``weight_ess``, the effective sample size ``(sum w)^2 / (B sum w^2)`` as a
+    fraction of the batch (1: plain BC, 1/B: one sample carries the update);
+    ``weight_clipped``, the fraction of weights at the clip (100); ``value_mean``."""
+    ess = weight.sum().square() / (weight.numel() * weight.square().sum())
+    return {
+        "weight_ess": ess,
+        "weight_clipped": (weight >= 100).float().mean(),
+        "value_mean": value.mean(),
+    }
 
 
 class FusedIQLLoss(IQLLoss):
@@ -34,9 +48,11 @@ class FusedIQLLoss(IQLLoss):
 
     The networks are evaluated from TorchRL's parameter TensorDicts without ``to_module``/vmap
     (:class:`~disa_iql.losses.functional.FunctionalMLP`, ``baddbmm`` over ensemble members) and
-    the actor's TanhNormal log-density is computed from ``loc``/``scale`` directly
-    (:func:`~disa_iql.losses.tanh_normal.tanh_normal_log_prob`), so the actor, Q and V networks
-    must be the Linear/ReLU MLPs of :mod:`disa_iql.networks`.
+    the actor's log-likelihood of the dataset actions comes from its parameters directly
+    (:func:`~disa_iql.losses.actor_score.actor_score`, any head of :mod:`disa_iql.networks`:
+    with the ``deterministic`` head the actor loss is advantage-weighted MSE and no
+    ``entropy`` is reported), so the actor, Q and V networks must be the Linear/ReLU MLPs of
+    :mod:`disa_iql.networks`.
 
     Subclasses change the backup through two hooks: :meth:`_needs_next_value_grad` and
     :meth:`_value_shift` (a detached per-sample amount subtracted from V(s') in the Q target and
@@ -61,7 +77,8 @@ class FusedIQLLoss(IQLLoss):
 
     def _make_vmap(self) -> None:
         super()._make_vmap()  # TorchRL's vmapped calls, still used by IQLLoss's own methods
-        self._actor_fn = TanhNormalActor(self.actor_network)
+        self._actor_score = actor_score(self.actor_network)
+        self._probabilistic = head_of(self.actor_network) in PROBABILISTIC_HEADS
         self._qvalue_fn = FunctionalMLP(self.qvalue_network)
         self._value_fn = FunctionalMLP(self.value_network)
 
@@ -84,10 +101,11 @@ class FusedIQLLoss(IQLLoss):
         check_finite(tensordict, self._checked_keys())
         keys = self.tensor_keys
 
-        loc, scale = self._actor_fn(
-            self.actor_network_params, cat_keys(tensordict, self.actor_network.in_keys)
+        log_prob = self._actor_score(
+            self.actor_network_params,
+            cat_keys(tensordict, self.actor_network.in_keys),
+            tensordict.get(keys.action),
         )
-        log_prob = tanh_normal_log_prob(loc, scale, tensordict.get(keys.action))
 
         # Q ensembles as batched matmuls over their members: [E, B].
         q_input = cat_keys(tensordict, self.qvalue_network.in_keys)
@@ -125,6 +143,8 @@ class FusedIQLLoss(IQLLoss):
         tensordict.set(keys.priority, td_error.max(0).values)
 
         out = self._output(loss_actor, loss_qvalue, loss_value, log_prob, shift, tensordict)
+        if self.reduction != "none":
+            out.update(weight_diagnostics(exp_a.detach(), value.detach()))
         self._clear_weakrefs(tensordict, out, *_PARAM_NAMES)
         return out
 
@@ -141,5 +161,6 @@ class FusedIQLLoss(IQLLoss):
         out = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_value": loss_value}
         if self.reduction == "none":
             return TensorDict(out, batch_size=tensordict.batch_size)
-        out["entropy"] = -log_prob.detach().mean()
+        if self._probabilistic:
+            out["entropy"] = -log_prob.detach().mean()
         return TensorDict(out)

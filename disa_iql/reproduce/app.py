@@ -1,6 +1,6 @@
 """Hydra entry point of the reproduction (config ``conf/reproduce.yaml``, group ``profile``).
 
-``python -m disa_iql.reproduce [profile=default|smoke|paper] [what=tables|ablation]``
+``python -m disa_iql.reproduce [profile=default|smoke|paper] [what=tables|ablation|baselines]``
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from disa_iql.reproduce import baselines
 from disa_iql.reproduce.collect import Cell, collect
 from disa_iql.reproduce.config import What  # (importing registers the schemas)
 from disa_iql.reproduce.grid import (
@@ -25,7 +26,13 @@ from disa_iql.reproduce.grid import (
     training_command,
 )
 from disa_iql.reproduce.paper import ALGO_LABELS
-from disa_iql.reproduce.report import ReportContext, write_ablation, write_report
+from disa_iql.reproduce.report import (
+    ReportContext,
+    header,
+    notes,
+    write_ablation,
+    write_report,
+)
 from disa_iql.runinfo import write_json
 from disa_iql.train.app import CONFIG_DIR
 
@@ -41,8 +48,54 @@ def algo_name(config: str) -> str:
     return str(OmegaConf.load(path)["name"])
 
 
+def baseline_study(cfg: DictConfig, command: str) -> Path:
+    """``what=baselines``: every variant of :mod:`disa_iql.reproduce.baselines` on every task
+    (one training multirun per variant), then ``BASELINES.md``."""
+    profile, tasks = cfg.profile, list(cfg.profile.tasks)
+    seeds = list(profile.baseline_seeds)
+    sweep = sweep_dir(cfg.runs_dir, profile)
+    timing_file = sweep / "baselines" / "wall_time_baselines.json"
+    if not cfg.report_only:
+        ensure_datasets(profile, Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve(),
+                        tasks)  # fmt: skip
+        t0 = time.perf_counter()
+        for algo, variants in baselines.VARIANTS.items():
+            for v in variants:
+                where = baselines.variant_sweep_dir(sweep, v)
+                grid = dict(tasks=tasks, algos=[algo], penalties=[profile.penalty], seeds=seeds)
+                launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+                try:
+                    run_command(training_command(*launch, **grid, sweep_path=where,
+                                                 overrides=v.overrides))  # fmt: skip
+                except ReproduceError as error:
+                    print(f"variant {algo} / {v.label} failed: {error}; going on")
+        finished = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        wall = {"wall_s": time.perf_counter() - t0, "finished": finished, "command": command}
+        write_json(timing_file, wall)
+    found = baselines.collect_variants(sweep, tasks, seeds, profile.penalty)
+    cells = [c for vr in found for c in vr.by_task.values()]
+    grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
+    config = OmegaConf.to_container(profile, resolve=True)
+    ctx = ReportContext(config, command, seeds, sweep, grid_timing)
+    out = Path(profile.results_dir).resolve()
+    title = "Baselines: policy head and preprocessing of BC and IQL"
+    extra = notes(out, "BASELINES_NOTES.md")
+    top = header(title, ctx, cells)
+    report = baselines.write_baselines(out, top, found, cfg.bootstrap_samples, extra)
+    missing = [c for c in cells if c.missing]
+    print(f"report: {report}")
+    if missing:
+        raise ReproduceError(
+            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
+            "same command to resume them"
+        )
+    return report
+
+
 def reproduce(cfg: DictConfig, command: str) -> Path:
     """Datasets, the training multirun and the report of ``cfg.what``; returns the report."""
+    if cfg.what == What.baselines:
+        return baseline_study(cfg, command)
     profile = cfg.profile
     ablation = cfg.what == What.ablation
     tasks = [profile.ablation_task] if ablation else list(profile.tasks)

@@ -15,6 +15,7 @@ ALL_PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
 class What(Enum):
     tables = "tables"
     ablation = "ablation"
+    baselines = "baselines"
 
 
 @dataclass
@@ -35,6 +36,7 @@ class ProfileConfig:
     ablation_task: str = "ood"
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))
     ablation_seeds: list[int] = MISSING
+    baseline_seeds: list[int] = field(default_factory=lambda: [0, 1])  # what=baselines
 
 
 @dataclass

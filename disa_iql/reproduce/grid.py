@@ -95,13 +95,15 @@ def sweep_dir(runs_dir: str | Path, profile: ProfileConfig) -> Path:
 
 def training_command(
     profile: ProfileConfig, runs_dir: str | Path, launcher: str, n_jobs: int, *, tasks: list[str],
-    algos: list[str], penalties: list[str], seeds: list[int],
+    algos: list[str], penalties: list[str], seeds: list[int], sweep_path: Path | None = None,
+    overrides: tuple[str, ...] = (),
 ) -> list[str]:  # fmt: skip
     """One ``python -m disa_iql.train -m`` call over tasks x algos x penalties x seeds.
 
     The first swept key varies slowest: ``algos`` first, so its first entries (the longest
     jobs in the profiles) start first. ``launcher`` is a ``hydra/launcher`` config; ``n_jobs``
-    applies to ``parallel`` (joblib) only.
+    applies to ``parallel`` (joblib) only. ``sweep_path`` replaces the grid's sweep dir and
+    ``overrides`` are appended after the profile's (a variant of the baseline ablation).
     """
     parallel = [f"hydra.launcher.n_jobs={n_jobs}"] if launcher == "parallel" else []
 
@@ -113,6 +115,7 @@ def training_command(
         f"algo={sweep(algos)}", f"penalty={sweep(penalties)}", f"task={sweep(tasks)}",
         f"seed={sweep(seeds)}", f"experiment={profile.experiment}",
         f"data_dir={Path(profile.data_dir).resolve()}", f"logger={profile.logger}",
-        f"hydra.sweep.dir={sweep_dir(runs_dir, profile)}", f"hydra/launcher={launcher}",
-        *parallel, *profile.train_overrides,
+        f"hydra.sweep.dir={sweep_path or sweep_dir(runs_dir, profile)}",
+        f"hydra/launcher={launcher}",
+        *parallel, *profile.train_overrides, *overrides,
     ]  # fmt: skip

@@ -35,3 +35,19 @@ def bootstrap_ci(
     tail = 100 * (1 - level) / 2
     low, high = np.percentile(means, [tail, 100 - tail])
     return Estimate(float(values.mean()), float(low), float(high), int(values.size))
+
+
+def bootstrap_diff(
+    a: np.ndarray, b: np.ndarray, samples: int = 10_000, level: float = 0.95, seed: int = 0
+) -> Estimate:
+    """Percentile bootstrap of ``mean(a) - mean(b)`` for independent samples (seeds of two
+    settings), each resampled with replacement; ``n`` is ``min(len(a), len(b))``."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.size == 0 or b.size == 0:
+        raise ValueError("bootstrap_diff needs at least one value on each side")
+    rng = np.random.default_rng(seed)
+    diffs = (rng.choice(a, size=(samples, a.size)).mean(axis=1)
+             - rng.choice(b, size=(samples, b.size)).mean(axis=1))  # fmt: skip
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(diffs, [tail, 100 - tail])
+    return Estimate(float(a.mean() - b.mean()), float(low), float(high), min(a.size, b.size))

@@ -33,7 +33,7 @@ from torchrl.record.loggers.wandb import WandbLogger
 
 from disa_iql.algorithms import Algorithm
 from disa_iql.counts import VisitationCounter
-from disa_iql.data import OfflineDataset, open_dataset
+from disa_iql.data import OfflineDataset, Preprocess, open_dataset
 from disa_iql.evaluate import evaluate_policy, save_evaluation
 from disa_iql.runinfo import MetricsTable, code_version, write_json
 from disa_iql.train.checkpoint import (
@@ -101,14 +101,17 @@ def make_buffer(
     ds: OfflineDataset, algo: Algorithm, cfg: DictConfig, device: torch.device,
     sampler: torch.Generator,
 ) -> tuple[ReplayBuffer, dict[str, Any]]:  # fmt: skip
-    """Replay buffer of normalised samples on ``device``, drawing indices from ``sampler``.
+    """Replay buffer of preprocessed samples (``cfg.preprocess``) on ``device``, drawing
+    indices from ``sampler``.
 
-    Only the keys the loss and the normaliser read are kept (less to index per sample and to
-    copy to a GPU).
+    Only the keys the loss and the preprocessing transforms read are kept (less to index per
+    sample and to copy to a GPU).
     When the algorithm's penalty needs N(s, a), the counts are computed once per transition
     (fitted on the dataset) and stored as a ``visit_count`` [N, 1] column.
     """
-    keys = [*algo.loss.in_keys, *ds.normalizer().in_keys]  # the normaliser reads the reward
+    preprocess = Preprocess.from_config(cfg.preprocess)
+    transform = ds.normalizer(preprocess)
+    keys = [*algo.loss.in_keys, *(key for part in transform for key in part.in_keys)]
     data, info = ds.data.select(*keys, strict=False), {}
     penalty = getattr(algo.loss, "penalty", None)
     if penalty is not None and penalty.requires_count:
@@ -118,7 +121,10 @@ def make_buffer(
         info = vars(counter.fit(obs, act))
         data.set("visit_count", counter.counts(obs, act).unsqueeze(-1))
     on_device = OfflineDataset(ds.path, ds.metadata, data.to(device))
-    return on_device.replay_buffer(cfg.experiment.batch_size, generator=sampler), info
+    buffer = on_device.replay_buffer(
+        cfg.experiment.batch_size, generator=sampler, preprocess=preprocess
+    )
+    return buffer, info
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
@@ -163,7 +169,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     stats = ds.stats
     meta = RunMeta(config, ds.metadata["obs_dim"], ds.metadata["act_dim"],
-                   stats.action_low, stats.action_high)  # fmt: skip
+                   stats.action_low, stats.action_high, stats.obs_mean, stats.obs_std)  # fmt: skip
     algo = build_algorithm(meta, device)
     sampler = torch.Generator(device=device).manual_seed(cfg.seed)
     buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
@@ -221,6 +227,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         "algo": cfg.algo.name,
         "penalty": cfg.penalty.name if cfg.algo.name == "disa_iql" else None,
         "seed": cfg.seed,
+        "policy_head": cfg.algo.policy_head.name,
+        "preprocess": Preprocess.from_config(cfg.preprocess).to_dict(),
         "steps": exp.steps,
         "resumed_from": start,
         "metrics": result.metrics,

@@ -5,7 +5,12 @@ lists and dicts only, so it loads with ``torch.load(weights_only=True)`` (no pic
 execution). It holds the loss module's state (networks, target networks, DiSA's
 ``schedule_step``, CQL's ``log_alpha``), the optimiser state, the torch CPU (and CUDA) RNG,
 the replay-buffer sampler's generator, the step counter, the metric rows so far, and the
-resolved config, action bounds and dimensions needed to rebuild the evaluation policy.
+resolved config, action bounds, observation statistics and dimensions needed to rebuild the
+evaluation policy (head and observation standardisation included).
+
+Checkpoints of format ``disa-iql-train-v1`` (before policy heads and preprocessing choices)
+load as what they were: a ``tanh_normal`` actor on raw observations, min-max rewards and
+bootstrapped time limits (:func:`upgrade_state`).
 
 It is written to ``latest.pt.tmp``, flushed to disk and renamed over ``latest.pt``: a crash
 mid-write leaves the previous checkpoint intact.
@@ -22,20 +27,46 @@ import torch
 
 from disa_iql.algorithms import Algorithm, make_algorithm
 from disa_iql.behavior.checkpoint import UnitActionPolicy
+from disa_iql.data.normalize import NormStats
+from disa_iql.data.preprocess import Preprocess, observation_norm
 
-FORMAT = "disa-iql-train-v1"
+FORMAT = "disa-iql-train-v2"
+V1_FORMAT = "disa-iql-train-v1"
 LATEST = "latest.pt"
+#: what v1 checkpoints were trained with (the project's choices before policy heads)
+V1_PREPROCESS = {"observation": "raw", "reward": "minmax", "time_limit": "truncation"}
+V1_HEAD = "tanh_normal"
 
 
 @dataclass
 class RunMeta:
-    """What rebuilds a run's networks without the dataset: config and env action bounds."""
+    """What rebuilds a run's networks and evaluation policy without the dataset: config, env
+    action bounds and the dataset's observation statistics."""
 
     config: dict[str, Any]  # resolved train config
     obs_dim: int
     act_dim: int
     action_low: list[float]  # env units
     action_high: list[float]
+    obs_mean: list[float] | None = None  # [obs_dim], needed with preprocess.observation=standardize
+    obs_std: list[float] | None = None
+
+    @property
+    def preprocess(self) -> Preprocess:
+        return Preprocess.from_config(self.config["preprocess"])
+
+    def observation_transform(self):
+        """The evaluation policy's observation transform (``None`` for raw observations)."""
+        if self.preprocess.observation == "raw":
+            return None
+        if self.obs_mean is None or self.obs_std is None:
+            raise ValueError(
+                "the run standardises observations (preprocess.observation=standardize) but "
+                "its metadata holds no obs_mean/obs_std: the checkpoint is incomplete; "
+                "retrain it"
+            )
+        stats = NormStats([], [], 0.0, 0.0, list(self.obs_mean), list(self.obs_std))
+        return observation_norm(stats)
 
 
 def rng_state(sampler: torch.Generator) -> dict[str, torch.Tensor]:
@@ -99,9 +130,20 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"no checkpoint at {path}; pass a run's checkpoints/{LATEST} (written during training)"
         )
     state = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
+    if not isinstance(state, dict) or state.get("format") not in (FORMAT, V1_FORMAT):
         raise ValueError(f"{path} is not a training checkpoint (expected format {FORMAT!r})")
-    return state
+    return upgrade_state(state)
+
+
+def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A v1 checkpoint's state as v2: its config gets the head and preprocessing it was
+    trained with (``V1_HEAD``, ``V1_PREPROCESS``); v2 states are returned unchanged."""
+    if state["format"] == FORMAT:
+        return state
+    config = state["meta"]["config"]
+    config["algo"].setdefault("policy_head", V1_HEAD)
+    config.setdefault("preprocess", dict(V1_PREPROCESS))
+    return {**state, "format": FORMAT}
 
 
 def build_algorithm(meta: RunMeta, device: torch.device) -> Algorithm:
@@ -119,10 +161,15 @@ def restore(algo: Algorithm, state: dict[str, Any], sampler: torch.Generator) ->
 
 
 def env_policy(algo: Algorithm, meta: RunMeta, device: torch.device) -> UnitActionPolicy:
-    """Deterministic policy writing ``action`` in env units (the actor acts in [-1, 1])."""
+    """Deterministic policy on raw env observations writing ``action`` in env units: the
+    run's observation standardisation, then the actor (in [-1, 1]), then the action map."""
     low = torch.tensor(meta.action_low, device=device)
     high = torch.tensor(meta.action_high, device=device)
-    return UnitActionPolicy(algo.policy.actor, low, high, deterministic=True)
+    transform = meta.observation_transform()
+    return UnitActionPolicy(
+        algo.policy.actor, low, high, deterministic=True,
+        observation_transform=None if transform is None else transform.to(device),
+    )  # fmt: skip
 
 
 def load_policy(path: str | Path, device: torch.device) -> tuple[UnitActionPolicy, RunMeta, int]:

@@ -71,6 +71,33 @@ class ExperimentConfig:
     fail_at_step: int | None = None  # debug: raise SimulatedFailure right after this step
 
 
+class ObservationMode(Enum):
+    standardize = "standardize"
+    raw = "raw"
+
+
+class RewardMode(Enum):
+    scale = "scale"
+    minmax = "minmax"
+    authors = "authors"
+    raw = "raw"
+
+
+class TimeLimitMode(Enum):
+    truncation = "truncation"
+    terminal = "terminal"
+
+
+@dataclass
+class PreprocessConfig:
+    """What the learner sees of the dataset (:mod:`disa_iql.data.preprocess`); defaults chosen
+    from the baseline ablation (``results/BASELINES.md``, ``docs/baselines.md``)."""
+
+    observation: ObservationMode = ObservationMode.standardize
+    reward: RewardMode = RewardMode.scale
+    time_limit: TimeLimitMode = TimeLimitMode.truncation
+
+
 @dataclass
 class CountsConfig:
     """Visitation counter of the count-based penalties (see :mod:`disa_iql.counts`)."""
@@ -87,6 +114,7 @@ class TrainConfig:
     penalty: Any = MISSING  # typed by the penalty group's own schema (used by disa_iql only)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     counts: CountsConfig = field(default_factory=CountsConfig)
     data_dir: str = "data"  # where the task datasets live (task.dataset: <data_dir>/<name>)
     seed: int = 0

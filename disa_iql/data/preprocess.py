@@ -1,0 +1,113 @@
+"""What a learner sees of a dataset: the preprocessing choices and their TorchRL transforms.
+
+Three independent switches (``preprocess.*`` in the training config):
+
+* ``observation``: ``standardize`` (``(o - mean) / std`` with the dataset's statistics of
+  ``metadata.json``, TorchRL ``ObservationNorm``) or ``raw``. The same statistics are stored
+  in every training checkpoint and applied by every evaluation policy
+  (:func:`observation_norm`), so training and evaluation cannot disagree.
+* ``reward`` (raw env reward r, dataset range [r_min, r_max], TorchRL ``RewardScaling``):
+  ``minmax`` ``2 (r - r_min) / (r_max - r_min) - 1`` (to [-1, 1]: shifts every step by about
+  -0.97); ``scale`` ``r / (r_max - r_min)`` (no shift: a step costs 0 to -0.02 and success is
+  worth about +1, the sign of the living cost is kept); ``authors`` ``(r + 1) / 2`` (d3rlpy's
+  ``MinMaxRewardScaler(minimum=-1, maximum=1)`` as the DiSA-IQL authors ran it: a positive
+  living reward of about +0.4 and success about +25.5); ``raw``.
+* ``time_limit``: ``truncation`` (a time-out is not terminal: the target bootstraps through
+  it) or ``terminal`` (``next.terminated |= next.truncated``, as the authors' code does).
+
+Actions are always mapped to [-1, 1] (:class:`~disa_iql.data.normalize.ActionNormalize`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Compose, ObservationNorm, RewardScaling, Transform
+
+from disa_iql.data.normalize import ActionNormalize, NormStats
+
+OBSERVATION_MODES = ("standardize", "raw")
+REWARD_MODES = ("scale", "minmax", "authors", "raw")
+TIME_LIMIT_MODES = ("truncation", "terminal")
+#: the smallest observation std used for standardisation (a constant feature stays finite)
+MIN_OBS_STD = 1e-6
+
+
+@dataclass(frozen=True)
+class Preprocess:
+    """The preprocessing of one run (see the module docstring); validated on construction."""
+
+    observation: str = "standardize"
+    reward: str = "scale"
+    time_limit: str = "truncation"
+
+    def __post_init__(self) -> None:
+        for key, valid in (("observation", OBSERVATION_MODES), ("reward", REWARD_MODES),
+                           ("time_limit", TIME_LIMIT_MODES)):  # fmt: skip
+            if getattr(self, key) not in valid:
+                raise ValueError(
+                    f"preprocess.{key}={getattr(self, key)!r} is not one of {', '.join(valid)}"
+                )
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> Preprocess:
+        """From a (resolved) ``preprocess`` config node or dict; enums read by name."""
+        return cls(**{k: getattr(cfg[k], "name", cfg[k]) for k in cls.__dataclass_fields__})
+
+    def to_dict(self) -> dict[str, str]:
+        return asdict(self)
+
+
+def reward_affine(mode: str, r_min: float, r_max: float) -> tuple[float, float] | None:
+    """``(scale, loc)`` of the reward map ``r * scale + loc`` of ``mode``; ``None`` for raw."""
+    width = r_max - r_min
+    if mode in ("minmax", "scale") and not width > 0:
+        raise ValueError(f"reward range [{r_min}, {r_max}] is empty; use preprocess.reward=raw")
+    return {
+        "minmax": (2.0 / width, -1.0 - 2.0 * r_min / width),
+        "scale": (1.0 / width, 0.0),
+        "authors": (0.5, 0.5),
+        "raw": None,
+    }[mode]
+
+
+def observation_norm(stats: NormStats, keys: tuple = ("observation",)) -> ObservationNorm:
+    """``(o - mean) / max(std, MIN_OBS_STD)`` on ``keys``, from the dataset statistics."""
+    mean = torch.tensor(stats.obs_mean, dtype=torch.float32)
+    std = torch.tensor(stats.obs_std, dtype=torch.float32).clamp_min(MIN_OBS_STD)
+    return ObservationNorm(loc=mean, scale=std, in_keys=list(keys), standard_normal=True)
+
+
+class TimeLimitAsTerminal(Transform):
+    """``("next", "terminated") |= ("next", "truncated")``: time-outs end the bootstrap."""
+
+    def __init__(self) -> None:
+        keys = [("next", "terminated"), ("next", "truncated")]
+        super().__init__(in_keys=keys, out_keys=[keys[0]])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        terminated, truncated = (tensordict.get(k) for k in self.in_keys)
+        tensordict.set(self.out_keys[0], terminated | truncated)
+        return tensordict
+
+    _call = forward
+
+
+def preprocess_transform(stats: NormStats, preprocess: Preprocess | None = None) -> Compose:
+    """The replay-buffer transform of ``preprocess`` (defaults: :class:`Preprocess`()):
+    actions to [-1, 1], then reward, time limits and observations (both ``observation`` and
+    ``("next", "observation")``)."""
+    prep = preprocess or Preprocess()
+    parts: list[Transform] = [ActionNormalize(stats)]
+    affine = reward_affine(prep.reward, stats.reward_min, stats.reward_max)
+    if affine is not None:
+        scale, loc = affine
+        parts.append(RewardScaling(loc=loc, scale=scale, in_keys=[("next", "reward")]))
+    if prep.time_limit == "terminal":
+        parts.append(TimeLimitAsTerminal())
+    if prep.observation == "standardize":
+        parts.append(observation_norm(stats, ("observation", ("next", "observation"))))
+    return Compose(*parts)
