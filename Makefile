@@ -58,10 +58,25 @@ train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood s
 multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
 
-.PHONY: reproduce-tables ablate-penalties
+.PHONY: reproduce-tables ablate-penalties ablate-baselines
 PROFILE ?= default
 reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/REPORT.md (PROFILE=default|smoke|paper)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) $(ARGS)
 
 ablate-penalties: $(STAMP)  ## every penalty x seeds on ood -> results/ABLATION.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=ablation $(ARGS)
+
+ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/BASELINES.md (PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=baselines $(ARGS)
+
+.PHONY: crosscheck
+CROSSCHECK_VENV := .venv-crosscheck
+$(CROSSCHECK_VENV)/.installed:  # a separate venv: d3rlpy is never a dependency of the project
+	@if ! $(CROSSCHECK_VENV)/bin/python -c "import d3rlpy" 2>/dev/null; then \
+		$(PYTHON) -m venv $(CROSSCHECK_VENV) && \
+		$(CROSSCHECK_VENV)/bin/pip install --quiet torch==2.13.0 d3rlpy==2.8.1; \
+	fi
+	touch $@
+
+crosscheck: $(STAMP) $(CROSSCHECK_VENV)/.installed  ## d3rlpy BC/IQL (CQL: ARGS=--cql-seeds 0) vs ours -> results/CROSSCHECK.md
+	$(PY) benchmarks/crosscheck_d3rlpy.py $(ARGS)

@@ -62,7 +62,8 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
         for algo, variants in baselines.VARIANTS.items():
             for v in variants:
                 where = baselines.variant_sweep_dir(sweep, v)
-                grid = dict(tasks=tasks, algos=[algo], penalties=[profile.penalty], seeds=seeds)
+                grid = dict(tasks=v.run_tasks(tasks), algos=[algo], penalties=[profile.penalty],
+                            seeds=seeds)  # fmt: skip
                 launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
                 try:
                     run_command(training_command(*launch, **grid, sweep_path=where,

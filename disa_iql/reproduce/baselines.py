@@ -36,6 +36,11 @@ class Variant:
 
     label: str
     overrides: tuple[str, ...] = ()
+    tasks: tuple[str, ...] | None = None  # ``None``: every task of the profile
+
+    def run_tasks(self, tasks: list[str]) -> list[str]:
+        """The profile's ``tasks`` this variant runs on."""
+        return [t for t in tasks if self.tasks is None or t in self.tasks]
 
     @property
     def slug(self) -> str:
@@ -45,6 +50,8 @@ class Variant:
 
 
 DEFAULTS = Variant("defaults")
+#: variants run on ``ood`` only, for CPU time (the task where the choices differ most)
+_OOD_ONLY = ("ood",)
 
 #: algorithm -> its variants, the defaults first (``docs/baselines.md`` explains the choice).
 #: The project's previous defaults (tanh_normal, raw observations, min-max rewards) are the
@@ -59,13 +66,14 @@ VARIANTS: dict[str, list[Variant]] = {
     "iql": [
         DEFAULTS,
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
+        Variant("head deterministic", ("algo.policy_head=deterministic",)),
         Variant("observation raw", ("preprocess.observation=raw",)),
         Variant("reward minmax", ("preprocess.reward=minmax",)),
         Variant("reward authors", ("preprocess.reward=authors",)),
-        Variant("reward raw", ("preprocess.reward=raw",)),
-        Variant("time limit terminal", ("preprocess.time_limit=terminal",)),
+        Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
+        Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
         Variant("reward authors, time limit terminal",
-                ("preprocess.reward=authors", "preprocess.time_limit=terminal")),
+                ("preprocess.reward=authors", "preprocess.time_limit=terminal"), _OOD_ONLY),
     ],
 }  # fmt: skip
 
@@ -90,7 +98,7 @@ def collect_variants(sweep: Path, tasks: list[str], seeds: list[int],
     out = []
     for algo, variants in VARIANTS.items():
         for v in variants:
-            cells = [Cell(t, algo, penalty) for t in tasks]
+            cells = [Cell(t, algo, penalty) for t in v.run_tasks(tasks)]
             found = collect(variant_sweep_dir(sweep, v), cells, seeds)
             out.append(VariantRuns(algo, v, {c.task: runs for c, runs in found.items()}))
     return out
@@ -114,6 +122,12 @@ COLUMNS = (
     ("ood return", "ood", "average_return", 1.0),
     ("ood steps", "ood", "average_steps", 1.0),
 )
+
+
+def _format(runs: CellRuns | None, key: str, scale: float, samples: int) -> str:
+    if runs is None:
+        return "not run"
+    return format_estimate(_estimate(_values(runs, key, scale), samples), 1)
 
 
 def _values(runs: CellRuns | None, key: str, scale: float) -> np.ndarray:
@@ -142,8 +156,7 @@ def variant_table(rows: list[VariantRuns], samples: int) -> list[str]:
         head += ["ESS in/ood", "clipped in/ood", "V(s) ood"]
     lines = ["| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for vr in rows:
-        cells = [format_estimate(_estimate(_values(vr.by_task.get(t), k, s), samples), 1)
-                 for _, t, k, s in COLUMNS]  # fmt: skip
+        cells = [_format(vr.by_task.get(t), k, s, samples) for _, t, k, s in COLUMNS]
         if diag:
             pair = [" / ".join(_diag_cell(vr, t, k) for t in ("in_dist", "ood"))
                     for k in ("weight_ess", "weight_clipped")]  # fmt: skip
