@@ -50,7 +50,8 @@ class Variant:
 
 
 DEFAULTS = Variant("defaults")
-#: variants run on ``ood`` only, for CPU time (the task where the choices differ most)
+#: variants run on ``ood`` only, for CPU time (the task where the choices differ most; on
+#: ``in_dist`` every configuration measured is within a few points)
 _OOD_ONLY = ("ood",)
 
 #: algorithm -> its variants, the defaults first (``docs/baselines.md`` explains the choice).
@@ -59,21 +60,21 @@ _OOD_ONLY = ("ood",)
 VARIANTS: dict[str, list[Variant]] = {
     "bc": [
         DEFAULTS,
-        Variant("head gaussian_tanh_mean", ("algo.policy_head=gaussian_tanh_mean",)),
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
-        Variant("observation raw", ("preprocess.observation=raw",)),
+        Variant("head gaussian_tanh_mean", ("algo.policy_head=gaussian_tanh_mean",)),
+        Variant("observation raw", ("preprocess.observation=raw",), _OOD_ONLY),
     ],
     "iql": [
         DEFAULTS,
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
-        Variant("head deterministic", ("algo.policy_head=deterministic",)),
-        Variant("observation raw", ("preprocess.observation=raw",)),
         Variant("reward minmax", ("preprocess.reward=minmax",)),
-        Variant("reward authors", ("preprocess.reward=authors",)),
-        Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
-        Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
+        Variant("head deterministic", ("algo.policy_head=deterministic",)),
+        Variant("reward authors", ("preprocess.reward=authors",), _OOD_ONLY),
         Variant("reward authors, time limit terminal",
                 ("preprocess.reward=authors", "preprocess.time_limit=terminal"), _OOD_ONLY),
+        Variant("observation raw", ("preprocess.observation=raw",), _OOD_ONLY),
+        Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
+        Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
     ],
 }  # fmt: skip
 

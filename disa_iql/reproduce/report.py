@@ -96,6 +96,26 @@ def run_setting(cells: list[CellRuns], key: str) -> Any:
     return None
 
 
+def learner_setup(cells: list[CellRuns]) -> str:
+    """Policy head per algorithm and the preprocessing, as read from the runs' configs (e.g.
+    ``BC deterministic, IQL gaussian_tanh_mean; observations standardize, ...``)."""
+    heads: dict[str, set[str]] = {}
+    preprocess: set[str] = set()
+    for c in cells:
+        for r in c.runs:
+            heads.setdefault(c.cell.algo, set()).add(
+                str(r.config.get("algo", {}).get("policy_head"))
+            )
+            p = r.config.get("preprocess")
+            if p:
+                preprocess.add(f"observations {p['observation']}, rewards {p['reward']}, "
+                               f"time limits {p['time_limit']}")  # fmt: skip
+    if not heads:
+        return ""
+    names = ", ".join(f"{ALGO_LABELS.get(a, a)} {'/'.join(sorted(h))}" for a, h in heads.items())
+    return f"policy heads {names}; " + ("; ".join(sorted(preprocess)) or "preprocessing unknown")
+
+
 def deviations(profile: dict[str, Any], seeds: list[int], cells: list[CellRuns]) -> list[str]:
     """How this profile differs from the paper's protocol (read from the runs' configs)."""
     out = []
@@ -217,6 +237,7 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
                    if goals != 500 else "the paper's 500 fixed test goals (seed 3407)")  # fmt: skip
     max_steps = run_setting(cells, "experiment.eval_max_steps")
     missing = [f"{c.cell.task}/{c.cell.algo} seeds {c.missing}" for c in cells if c.missing]
+    setup = learner_setup(cells)
     lines = [
         f"# {title}", "",
         f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{ctx.command}` "
@@ -229,6 +250,7 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"rewards; failures count {max_steps} steps. Ours: mean over {len(ctx.seeds)} seeds "
         "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few "
         "seeds: never wider than [min, max] over seeds).", "",
+        *([f"Learner setup (docs/baselines.md): {setup}.", ""] if setup else []),
     ]  # fmt: skip
     if missing:
         lines += ["**Missing runs** (cells marked `missing`): " + "; ".join(missing), ""]
