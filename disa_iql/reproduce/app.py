@@ -48,6 +48,26 @@ def algo_name(config: str) -> str:
     return str(OmegaConf.load(path)["name"])
 
 
+def write_wall_time(timing_file: Path, command: str, t0: float) -> None:
+    """Record the wall time of a training step (since ``t0``) next to its runs."""
+    finished = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    write_json(timing_file, {"wall_s": time.perf_counter() - t0, "finished": finished,
+                             "command": command})  # fmt: skip
+
+
+def check_finished(report: Path, cells: list) -> Path:
+    """``report`` when every cell holds all its runs; else a ``ReproduceError`` naming how many
+    cells lack runs (the report of the finished ones is written first)."""
+    missing = [c for c in cells if c.missing]
+    print(f"report: {report}")
+    if missing:
+        raise ReproduceError(
+            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
+            "same command to resume them"
+        )
+    return report
+
+
 def baseline_study(cfg: DictConfig, command: str) -> Path:
     """``what=baselines``: every variant of :mod:`disa_iql.reproduce.baselines` on every task
     (one training multirun per variant), then ``BASELINES.md``."""
@@ -70,9 +90,7 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
                                                  overrides=v.overrides))  # fmt: skip
                 except ReproduceError as error:
                     print(f"variant {algo} / {v.label} failed: {error}; going on")
-        finished = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-        wall = {"wall_s": time.perf_counter() - t0, "finished": finished, "command": command}
-        write_json(timing_file, wall)
+        write_wall_time(timing_file, command, t0)
     found = baselines.collect_variants(sweep, tasks, seeds, profile.penalty)
     cells = [c for vr in found for c in vr.by_task.values()]
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
@@ -83,14 +101,7 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
     extra = notes(out, "BASELINES_NOTES.md")
     top = header(title, ctx, cells)
     report = baselines.write_baselines(out, top, found, cfg.bootstrap_samples, extra)
-    missing = [c for c in cells if c.missing]
-    print(f"report: {report}")
-    if missing:
-        raise ReproduceError(
-            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
-            "same command to resume them"
-        )
-    return report
+    return check_finished(report, cells)
 
 
 def reproduce(cfg: DictConfig, command: str) -> Path:
@@ -115,9 +126,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
             run_command(training_command(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs, **grid))
         except ReproduceError as error:  # report what finished, then fail
             print(f"training failed: {error}; writing the report of the finished runs")
-        finished = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-        wall = {"wall_s": time.perf_counter() - t0, "finished": finished, "command": command}
-        write_json(timing_file, wall)
+        write_wall_time(timing_file, command, t0)
 
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
     config = OmegaConf.to_container(profile, resolve=True)
@@ -132,14 +141,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
                                    seeds).values()) for t in tasks}  # fmt: skip
         found = {c.cell: c for cells in by_task.values() for c in cells}
         report = write_report(out, ctx, by_task, cfg.bootstrap_samples, cfg.trajectory_episodes)
-    missing = [c for c in found.values() if c.missing]
-    print(f"report: {report}")
-    if missing:
-        raise ReproduceError(
-            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
-            "same command to resume them"
-        )
-    return report
+    return check_finished(report, list(found.values()))
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="reproduce")
