@@ -10,11 +10,11 @@ import pytest
 import torch
 from data_helpers import make_tiny_dataset
 
-#: the reference trajectories: $SNAKE_REFERENCE, else ../shared/reference/ beside the checkout
+#: the reference trajectories of the authors' simulator (shipped: tests/data/snake_reference.npz,
+#: described in tests/data/snake_reference.md); $SNAKE_REFERENCE overrides the file
 REFERENCE_FILE = Path(
     os.environ.get(
-        "SNAKE_REFERENCE",
-        Path(__file__).resolve().parents[2] / "shared" / "reference" / "snake_reference.npz",
+        "SNAKE_REFERENCE", Path(__file__).resolve().parent / "data" / "snake_reference.npz"
     )
 )
 
@@ -25,7 +25,7 @@ torch.set_num_threads(1)
 
 @pytest.fixture(scope="session")
 def reference() -> dict[str, np.ndarray]:
-    """Arrays of ../shared/reference/snake_reference.npz (skips if the file is absent)."""
+    """Arrays of the reference file (skips if $SNAKE_REFERENCE names a missing file)."""
     if not REFERENCE_FILE.exists():
         pytest.skip(
             f"reference trajectories not found at {REFERENCE_FILE} "
