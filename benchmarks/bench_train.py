@@ -49,9 +49,7 @@ def main() -> None:
 
     start = time.perf_counter()
     ds = open_dataset(args.dataset)
-    stats = ds.stats
-    meta = RunMeta(config, ds.metadata["obs_dim"], ds.metadata["act_dim"],
-                   stats.action_low, stats.action_high)  # fmt: skip
+    meta = RunMeta.from_dataset(config, ds)
     algo = build_algorithm(meta, torch.device("cpu"))
     buffer, _ = make_buffer(ds, algo, cfg, torch.device("cpu"), torch.Generator().manual_seed(0))
     setup_s = time.perf_counter() - start

@@ -167,9 +167,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     write_json(run_dir / "code_version.json", {"code_version": code_version()})
 
     torch.manual_seed(cfg.seed)
-    stats = ds.stats
-    meta = RunMeta(config, ds.metadata["obs_dim"], ds.metadata["act_dim"],
-                   stats.action_low, stats.action_high, stats.obs_mean, stats.obs_std)  # fmt: skip
+    meta = RunMeta.from_dataset(config, ds)
     algo = build_algorithm(meta, device)
     sampler = torch.Generator(device=device).manual_seed(cfg.seed)
     buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)

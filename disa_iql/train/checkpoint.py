@@ -51,6 +51,13 @@ class RunMeta:
     obs_mean: list[float] | None = None  # [obs_dim], needed with preprocess.observation=standardize
     obs_std: list[float] | None = None
 
+    @classmethod
+    def from_dataset(cls, config: dict[str, Any], dataset: Any) -> RunMeta:
+        """The metadata of a run of ``config`` on ``dataset`` (an ``OfflineDataset``)."""
+        m, s = dataset.metadata, dataset.stats
+        return cls(config, m["obs_dim"], m["act_dim"], s.action_low, s.action_high,
+                   s.obs_mean, s.obs_std)  # fmt: skip
+
     @property
     def preprocess(self) -> Preprocess:
         return Preprocess.from_config(self.config["preprocess"])
