@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 from data_helpers import make_tiny_dataset
@@ -84,6 +86,12 @@ def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tmp_path, algo
 def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tmp_path):
     first = run(compose_train(tiny_dataset, algo="bc"), tmp_path)
     assert run(compose_train(tiny_dataset, algo="bc"), tmp_path) == first
+    # records restored without the checkpoint (results/runs/): kept for the same config only
+    shutil.rmtree(tmp_path / "checkpoints")
+    assert run(compose_train(tiny_dataset, algo="bc"), tmp_path) == first
+    assert not (tmp_path / "checkpoints").exists()
+    other = run(compose_train(tiny_dataset, "algo.lr_actor=1e-3", algo="bc"), tmp_path)
+    assert other["final_losses"] != first["final_losses"]  # a different config trains anew
 
 
 @pytest.mark.parametrize(

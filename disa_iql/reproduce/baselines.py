@@ -62,7 +62,7 @@ VARIANTS: dict[str, list[Variant]] = {
         DEFAULTS,
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
         Variant("head gaussian_tanh_mean", ("algo.policy_head=gaussian_tanh_mean",)),
-        Variant("observation raw", ("preprocess.observation=raw",), _OOD_ONLY),
+        Variant("observation raw", ("preprocess.observation=raw",)),
     ],
     "iql": [
         DEFAULTS,
@@ -72,7 +72,7 @@ VARIANTS: dict[str, list[Variant]] = {
         Variant("reward authors", ("preprocess.reward=authors",), _OOD_ONLY),
         Variant("reward authors, time limit terminal",
                 ("preprocess.reward=authors", "preprocess.time_limit=terminal"), _OOD_ONLY),
-        Variant("observation raw", ("preprocess.observation=raw",), _OOD_ONLY),
+        Variant("observation raw", ("preprocess.observation=raw",)),
         Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
         Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
     ],

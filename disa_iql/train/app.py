@@ -76,6 +76,18 @@ def _identity(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in flat.items() if not any(k.startswith(r) for r in RUNTIME_KEYS)}
 
 
+def finished_results(run_dir: Path, config: dict[str, Any]) -> dict[str, Any] | None:
+    """The results of a finished run of ``config`` in ``run_dir`` read from its records alone
+    (``results.json`` at the full step count and ``config.json`` of the same identity), e.g.
+    runs restored from ``results/runs/`` without their checkpoints; ``None`` otherwise."""
+    results_file, config_file = run_dir / "results.json", run_dir / "config.json"
+    if not (results_file.exists() and config_file.exists()):
+        return None
+    results = json.loads(results_file.read_text())
+    same = _identity(json.loads(config_file.read_text())) == _identity(config)
+    return results if same and results.get("steps") == config["experiment"]["steps"] else None
+
+
 def resume_state(path: Path, cfg: DictConfig, config: dict[str, Any]) -> dict[str, Any] | None:
     """The checkpoint to continue from (``None`` for a fresh run); refuses a foreign one."""
     if not path.exists():
@@ -154,6 +166,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     torch.set_num_threads(cfg.threads)
     config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     ckpt_path = run_dir / "checkpoints" / LATEST
+    if cfg.resume and not ckpt_path.exists() and (found := finished_results(run_dir, config)):
+        print(f"{run_dir} is complete (results.json of the same config); kept")
+        return found
     state = resume_state(ckpt_path, cfg, config)
     done = state is not None and state["step"] >= cfg.experiment.steps
     if done and (run_dir / "results.json").exists():
