@@ -562,7 +562,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--cql-actions", type=int, default=10)
-    parser.add_argument("--observation", choices=["raw", "standardize"], default="standardize")
+    parser.add_argument("--observation", choices=["raw", "standardize"], default="raw")
     parser.add_argument("--reward", choices=["minmax", "scale", "authors", "raw"], default="scale")
     parser.add_argument("--time-limit", choices=["truncation", "terminal"], default="truncation")
     parser.add_argument("--data-dir", type=Path, default=ROOT / "data" / "default")

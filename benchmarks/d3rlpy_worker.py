@@ -216,7 +216,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=20000, help="gradient steps")
     parser.add_argument("--out", type=Path, required=True, help="run directory")
-    parser.add_argument("--observation", choices=OBSERVATION_MODES, default="standardize")
+    parser.add_argument("--observation", choices=OBSERVATION_MODES, default="raw")
     parser.add_argument("--reward", choices=REWARD_MODES, default="scale")
     parser.add_argument("--time-limit", choices=TIME_LIMIT_MODES, default="truncation")
     parser.add_argument("--lr", type=float, default=3e-4)

@@ -199,25 +199,25 @@ def test_real_dataset_transitions_are_ours(tiny_dataset, time_limit):
     np.testing.assert_array_equal(nxt[live], np.asarray(arrays["next/observation"])[live])
 
 
+@pytest.mark.parametrize("observation", ["standardize", "raw"])
 @pytest.mark.parametrize("reward", ["minmax", "scale", "authors", "raw"])
-def test_worker_matches_the_library_preprocessing(tiny_dataset, reward):
+def test_worker_matches_the_library_preprocessing(tiny_dataset, reward, observation):
     """Same numbers as the training library's replay-buffer transform."""
     preprocess = pytest.importorskip("disa_iql.data.preprocess")
     from disa_iql.data import open_dataset
 
     ds = open_dataset(tiny_dataset)
     td = ds.data[:64].clone()
-    out = preprocess.preprocess_transform(ds.stats, preprocess.Preprocess(reward=reward))(td)
+    prep = preprocess.Preprocess(observation=observation, reward=reward)
+    out = preprocess.preprocess_transform(ds.stats, prep)(td)
     metadata, arrays = worker.read_dataset(tiny_dataset)
     data = worker.build_arrays(metadata, arrays, reward, "terminal")
     mean, std = worker.observation_stats(metadata)
     np.testing.assert_allclose(data["rewards"][:64], out["next", "reward"].numpy(), atol=1e-6)
     np.testing.assert_allclose(data["actions"][:64], out["action"].numpy(), atol=1e-6)
-    np.testing.assert_allclose(
-        worker.standardize(data["observations"][:64], mean, std),
-        out["observation"].numpy(),
-        atol=1e-5,
-    )
+    obs = data["observations"][:64]
+    expected = worker.standardize(obs, mean, std) if observation == "standardize" else obs
+    np.testing.assert_allclose(expected, out["observation"].numpy(), atol=1e-5)
 
 
 # ----------------------------------------------------------------------------- driver

@@ -40,7 +40,7 @@ MIN_OBS_STD = 1e-6
 class Preprocess:
     """The preprocessing of one run (see the module docstring); validated on construction."""
 
-    observation: str = "standardize"
+    observation: str = "raw"
     reward: str = "scale"
     time_limit: str = "truncation"
 

@@ -53,16 +53,21 @@ DEFAULTS = Variant("defaults")
 #: variants run on ``ood`` only, for CPU time (the task where the choices differ most; on
 #: ``in_dist`` every configuration measured is within a few points)
 _OOD_ONLY = ("ood",)
+#: the study's first base (observations standardised as d3rlpy and CORL do): its rows were
+#: measured before raw observations became the default, and are kept as measured
+_STD = ("preprocess.observation=standardize",)
 
-#: algorithm -> its variants, the defaults first (``docs/baselines.md`` explains the choice).
-#: The project's previous defaults (tanh_normal, raw observations, min-max rewards) are the
-#: committed ``results/REPORT.md`` of before this study, on the same dataset files.
+#: algorithm -> its variants, the defaults first (``docs/baselines.md`` explains the choice):
+#: one factor at a time around the defaults, then the same factors around the standardised
+#: base. The project's previous defaults (tanh_normal, raw observations, min-max rewards) are
+#: the committed ``results/REPORT.md`` of before this study, on the same dataset files.
 VARIANTS: dict[str, list[Variant]] = {
     "bc": [
         DEFAULTS,
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
         Variant("head gaussian_tanh_mean", ("algo.policy_head=gaussian_tanh_mean",)),
-        Variant("observation raw", ("preprocess.observation=raw",)),
+        Variant("observation standardize", _STD),
+        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal")),
     ],
     "iql": [
         DEFAULTS,
@@ -72,9 +77,12 @@ VARIANTS: dict[str, list[Variant]] = {
         Variant("reward authors", ("preprocess.reward=authors",), _OOD_ONLY),
         Variant("reward authors, time limit terminal",
                 ("preprocess.reward=authors", "preprocess.time_limit=terminal"), _OOD_ONLY),
-        Variant("observation raw", ("preprocess.observation=raw",)),
         Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
         Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
+        Variant("observation standardize", _STD),
+        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal")),
+        Variant("standardize, reward minmax", (*_STD, "preprocess.reward=minmax")),
+        Variant("standardize, reward authors", (*_STD, "preprocess.reward=authors"), _OOD_ONLY),
     ],
 }  # fmt: skip
 

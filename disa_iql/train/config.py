@@ -93,7 +93,7 @@ class PreprocessConfig:
     """What the learner sees of the dataset (:mod:`disa_iql.data.preprocess`); defaults chosen
     from the baseline ablation (``results/BASELINES.md``, ``docs/baselines.md``)."""
 
-    observation: ObservationMode = ObservationMode.standardize
+    observation: ObservationMode = ObservationMode.raw
     reward: RewardMode = RewardMode.scale
     time_limit: TimeLimitMode = TimeLimitMode.truncation
 
