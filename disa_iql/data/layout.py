@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import torch
 
+from disa_iql.errors import DatasetError  # noqa: F401  (re-exported: disa_iql.data.layout.DatasetError)
+
 METADATA_FILE = "metadata.json"
 FORMAT = "disa-iql-offline-dataset"
 FORMAT_VERSION = 1
@@ -19,10 +21,6 @@ FORMAT_VERSION = 1
 FLOAT_DTYPE = torch.float32
 
 NestedKey = tuple[str, ...]
-
-
-class DatasetError(ValueError):
-    """A dataset on disk is missing, incomplete or corrupted; the message names file and fix."""
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import disa_iql.config  # noqa: F401  (registers the algo / penalty schemas)
+from disa_iql.errors import ConfigError
 
 
 class WandbMode(Enum):
@@ -126,10 +127,6 @@ class TrainConfig:
 #: keys that may change between a run and its resumption
 RUNTIME_KEYS = ("logger", "device", "threads", "resume", "experiment.progress",
                 "experiment.fail_at_step")  # fmt: skip
-
-
-class ConfigError(ValueError):
-    """A config value that cannot work; the message names the key and the fix."""
 
 
 def run_name(algo: str, penalty: str) -> str:
