@@ -1,7 +1,9 @@
 # Offline datasets (DESIGN.md 3): python -m disa_iql.data generate [dataset=in_dist|ood] ...
 # One run writes one dataset to ${out_dir}/${dataset.name}; `make datasets` runs both
 # (Hydra multirun over the dataset group). Without a trained behaviour checkpoint, use
-# behavior_source=scripted (the scripted controller).
+# behavior_source=scripted (the scripted controller). dataset.name must be a plain directory
+# name (no '/', no leading '.'). Expected errors print one line (`error: ...`, exit status 2);
+# --debug or HYDRA_FULL_ERROR=1 shows the traceback.
 defaults:
   - dataset: in_dist
   - behavior_source: checkpoint   # its options fill the `behavior` node
@@ -12,7 +14,8 @@ seed: 0
 num_envs: 1024          # batched env slots; the data depends on (seed, num_envs)
 chunk_transitions: 262144  # rows buffered in memory before a chunk is written
 threads: 1              # torch intra-op threads (one is robust on a shared 2-core machine)
-overwrite: false        # replace an existing dataset at the output path
+overwrite: false        # replace the dataset at the output path (only ever one of our datasets;
+                        # anything else there is refused, never deleted)
 progress: true
 noise:                  # exploration noise, normalised action units ([-1, 1])
   std: 0.1              # Gaussian std

@@ -26,10 +26,10 @@ algo:
 
 hydra:
   run:
-    dir: runs/train/${task.name}/${run_name:${algo.name},${penalty.name}}_seed${seed}
+    dir: runs/train/${dir_name:task.name,${task.name}}/${run_name:${algo.name},${penalty.name}}_seed${seed}
   sweep:
-    dir: multirun/train/${experiment.name}
-    subdir: ${task.name}/${run_name:${algo.name},${penalty.name}}_seed${seed}
+    dir: multirun/train/${dir_name:experiment.name,${experiment.name}}
+    subdir: ${dir_name:task.name,${task.name}}/${run_name:${algo.name},${penalty.name}}_seed${seed}
   job:
     name: train
     chdir: false

@@ -9,8 +9,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import ClassVar
 
 from hydra.core.config_store import ConfigStore
+
+from disa_iql.validation import (
+    AT_LEAST_ONE,
+    HALF_OPEN_UNIT,
+    NON_NEGATIVE,
+    OPEN_UNIT,
+    POSITIVE,
+    Bound,
+)
 
 
 class PolicyHead(Enum):
@@ -24,6 +34,10 @@ class PolicyHead(Enum):
 @dataclass
 class AlgoConfig:
     """Fields shared by every algorithm. Learning rates are Adam's, per network."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "hidden_sizes": AT_LEAST_ONE, "lr_actor": POSITIVE, "total_steps": AT_LEAST_ONE,
+    }  # fmt: skip
 
     name: str = "???"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
@@ -46,6 +60,11 @@ class BCConfig(AlgoConfig):
 class CriticConfig(AlgoConfig):
     """Fields of the actor-critic algorithms."""
 
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_qvalue": POSITIVE, "gamma": HALF_OPEN_UNIT, "tau": HALF_OPEN_UNIT,
+        "num_qvalue_nets": AT_LEAST_ONE,
+    }  # fmt: skip
+
     lr_qvalue: float = 1e-4
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate of the target Q networks
@@ -57,6 +76,11 @@ class CriticConfig(AlgoConfig):
 class CQLConfig(CriticConfig):
     """CQL samples policy actions for its log-sum-exp with their density: a bounded-support
     head is needed, so it keeps ``tanh_normal`` (as d3rlpy's and CORL's CQL do)."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_alpha": POSITIVE, "min_q_weight": NON_NEGATIVE, "num_random": AT_LEAST_ONE,
+        "temperature": POSITIVE, "alpha_init": POSITIVE,
+    }  # fmt: skip
 
     name: str = "cql"
     policy_head: PolicyHead = PolicyHead.tanh_normal
@@ -73,6 +97,10 @@ class CQLConfig(CriticConfig):
 
 @dataclass
 class IQLConfig(CriticConfig):
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_value": POSITIVE, "expectile": OPEN_UNIT, "temperature": POSITIVE,
+    }  # fmt: skip
+
     name: str = "iql"
     lr_value: float = 1e-4
     expectile: float = 0.7
@@ -88,6 +116,8 @@ class DiSAIQLConfig(IQLConfig):
 class PenaltyConfig:
     """``name`` selects the registered penalty; the other fields are its keyword arguments."""
 
+    BOUNDS: ClassVar[dict[str, Bound]] = {"alpha_0": NON_NEGATIVE}
+
     name: str = "???"
     alpha_0: float = 0.1
 
@@ -100,6 +130,8 @@ class NonePenaltyConfig(PenaltyConfig):
 
 @dataclass
 class CountPenaltyConfig(PenaltyConfig):
+    BOUNDS: ClassVar[dict[str, Bound]] = {"num_states": POSITIVE}
+
     name: str = "count"
     alpha_0: float = 0.1
     num_states: float = 1e6
@@ -108,6 +140,8 @@ class CountPenaltyConfig(PenaltyConfig):
 
 @dataclass
 class TVPenaltyConfig(PenaltyConfig):
+    BOUNDS: ClassVar[dict[str, Bound]] = {"c": NON_NEGATIVE}
+
     name: str = "tv"
     alpha_0: float = 1.0
     c: float = 0.5
@@ -116,6 +150,8 @@ class TVPenaltyConfig(PenaltyConfig):
 @dataclass
 class DivergenceDualPenaltyConfig(PenaltyConfig):
     """Shared fields of the KL and chi-square duals (``DivergenceDualPenalty``)."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {"c": NON_NEGATIVE, "rho_max": POSITIVE}
 
     alpha_0: float = 1.0
     c: float = 0.1
@@ -134,6 +170,8 @@ class Chi2PenaltyConfig(DivergenceDualPenaltyConfig):
 
 @dataclass
 class WassersteinPenaltyConfig(PenaltyConfig):
+    BOUNDS: ClassVar[dict[str, Bound]] = {"c": NON_NEGATIVE}
+
     name: str = "wasserstein"
     alpha_0: float = 1.0
     c: float = 0.05

@@ -1,7 +1,8 @@
 """Expected errors and how every command line reports them.
 
 An *expected* error is bad input or a damaged file that the user can fix: its message names the
-problem and the fix. Every CLI catches :class:`UserError` and prints one line (``error: ...``)
+problem and the fix. Every CLI catches :class:`UserError` (and the simulator's
+``envs.EnvInputError``) and prints one line (``error: ...``)
 and exits with status 2; the full traceback is shown with ``--debug`` (argparse CLIs) or
 ``HYDRA_FULL_ERROR=1`` (either). Anything else is a bug and keeps its traceback.
 """
@@ -13,6 +14,8 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TypeVar
+
+from envs.errors import EnvInputError
 
 T = TypeVar("T")
 
@@ -48,7 +51,7 @@ def reported_errors(debug: bool = False) -> Iterator[None]:
     (re-raised unchanged when ``debug`` or :func:`debug_requested`)."""
     try:
         yield
-    except UserError as error:
+    except (UserError, EnvInputError) as error:  # the simulator's bad inputs too
         if debug or debug_requested():
             raise
         print(f"error: {error}", file=sys.stderr, flush=True)

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from disa_iql.errors import reported_errors
 from disa_iql.runinfo import write_json
 from envs.goals import goal_half, sample_goals
 from envs.render import save_rollouts_png
@@ -125,19 +126,35 @@ def save_evaluation(result: EvalResult, out_dir: str | Path, title: str = "") ->
     }
 
 
-def main(argv: Sequence[str] | None = None) -> dict[str, float]:
-    """CLI: evaluate a training checkpoint; prints and returns its metrics."""
-    from disa_iql.train.checkpoint import load_policy
-    from disa_iql.train.config import resolve_device
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
 
+
+def main(argv: Sequence[str] | None = None) -> dict[str, float]:
+    """CLI: evaluate a training checkpoint; prints and returns its metrics. Expected errors
+    (a missing, unreadable or corrupted checkpoint, no GPU) print one line; ``--debug`` shows
+    the traceback."""
     parser = argparse.ArgumentParser(prog="python -m disa_iql.evaluate", description=__doc__)
     parser.add_argument("checkpoint", type=Path, help="a run's checkpoints/latest.pt")
     parser.add_argument("--task", choices=["in_dist", "ood"], help="default: the run's task")
-    parser.add_argument("--goals", type=int, default=EVAL_GOALS, help="number of goals")
-    parser.add_argument("--max-steps", type=int, default=150)
+    parser.add_argument("--goals", type=_positive_int, default=EVAL_GOALS, help="number of goals")
+    parser.add_argument("--max-steps", type=_positive_int, default=150)
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda")
     parser.add_argument("--out", type=Path, help="default: <run dir>/eval_step<step>")
+    parser.add_argument("--debug", action="store_true", help="full traceback on errors")
     args = parser.parse_args(argv)
+    with reported_errors(args.debug):
+        return _evaluate_checkpoint(args)
+
+
+def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
+    from disa_iql.train.checkpoint import load_policy
+    from disa_iql.train.config import resolve_device
+
     device = resolve_device(args.device)
     policy, meta, step = load_policy(args.checkpoint, device)
     task = meta.config["task"]
@@ -153,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, float]:
         goal_region=task["eval_goal_region"],
     )
     seconds = time.perf_counter() - start
-    out = args.out or args.checkpoint.resolve().parents[1] / f"eval_step{step}"
+    out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"
     name = meta.config["algo"]["name"]
     save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
     print(f"{args.goals} episodes in {seconds:.1f} s on {device}; written to {out}")

@@ -1,15 +1,19 @@
-"""What every run saves next to its outputs: code version, config, metrics (JSON/CSV)."""
+"""What every run saves next to its outputs: code version, config, metrics (JSON/CSV), and
+the names a run directory is made of (:func:`check_name`)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
+import secrets
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from disa_iql import __version__
+from disa_iql.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,14 +36,43 @@ def code_version() -> str:
     return f"{__version__}+g{commit}{'-dirty' if dirty else ''}"
 
 
+def check_name(key: str, value: object) -> str:
+    """``value`` as a name that becomes one directory of a run or sweep path (``task.name``,
+    ``experiment.name``...): not empty, no path separator, no ``..``; else a ConfigError."""
+    name = str(value)
+    if not name.strip() or "/" in name or "\\" in name or ".." in name or "\0" in name:
+        raise ConfigError(
+            f"{key}={name!r} is not a valid name: it becomes a directory under runs/ or "
+            "multirun/, so it must be non-empty, without '/', '\\' or '..'; e.g. "
+            f"{key}=my_{key.rsplit('.', 1)[-1]}"
+        )
+    return name
+
+
+def temporary_path(path: Path) -> Path:
+    """A temporary file beside ``path`` of this writer only (pid and random suffix), to be
+    renamed over ``path``: concurrent writers never share one."""
+    return path.with_name(f"{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+
+
+def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
+    """Call ``write(tmp)`` on a :func:`temporary_path` and rename it over ``path`` (the
+    temporary file is removed if ``write`` fails)."""
+    tmp = temporary_path(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def write_json(path: str | Path, data: Any) -> Path:
     """Write JSON atomically (temporary file + rename): a crash never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
-    return path
+    text = json.dumps(data, indent=2, default=str)
+    return replace_atomically(path, lambda tmp: tmp.write_text(text))
 
 
 class MetricsTable:
@@ -54,10 +87,12 @@ class MetricsTable:
         fields = list(self.rows[0])
         for r in self.rows[1:]:
             fields += [k for k in r if k not in fields]
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(self.rows)
-        os.replace(tmp, self.path)
+
+        def write(tmp: Path) -> None:
+            with tmp.open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=fields)
+                writer.writeheader()
+                writer.writerows(self.rows)
+
+        replace_atomically(self.path, write)
         write_json(self.path.with_suffix(".json"), self.rows)

@@ -1,5 +1,6 @@
 """Soft snake simulator: batched TorchRL env, physics, goal regions, gymnasium wrapper."""
 
+from envs.errors import EnvInputError
 from envs.goals import GOAL_REGIONS, sample_goals
 from envs.gym_wrapper import GYM_ID, register_gym_env
 from envs.params import SnakeParams
@@ -10,6 +11,7 @@ register_gym_env()
 __all__ = [
     "GYM_ID",
     "ACTION_MODES",
+    "EnvInputError",
     "GOAL_REGIONS",
     "SnakeParams",
     "SoftSnakeEnv",

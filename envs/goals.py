@@ -6,6 +6,8 @@ import math
 
 import torch
 
+from envs.errors import EnvInputError
+
 #: Angle intervals [start, start + width) of each goal region, rad.
 GOAL_REGIONS: dict[str, tuple[float, float]] = {
     "full": (0.0, 2.0 * math.pi),
@@ -17,15 +19,17 @@ GOAL_REGIONS: dict[str, tuple[float, float]] = {
 def check_goal_region(region: str) -> str:
     """Return ``region`` or raise a ValueError listing the valid names."""
     if region not in GOAL_REGIONS:
-        raise ValueError(f"unknown goal_region {region!r}; valid: {sorted(GOAL_REGIONS)}")
+        raise EnvInputError(f"unknown goal_region {region!r}; valid: {sorted(GOAL_REGIONS)}")
     return region
 
 
 def check_radius_range(radius_range: tuple[float, float]) -> tuple[float, float]:
-    """Return ``(low, high)`` as floats or raise a ValueError unless 0 <= low <= high (m)."""
+    """Return ``(low, high)`` as floats or raise a ValueError unless 0 <= low <= high < inf (m)."""
     lo, hi = float(radius_range[0]), float(radius_range[1])
-    if not 0.0 <= lo <= hi:
-        raise ValueError(f"radius_range must satisfy 0 <= low <= high, got {radius_range}")
+    if not 0.0 <= lo <= hi < math.inf:
+        raise EnvInputError(
+            f"radius_range must satisfy 0 <= low <= high < inf (m), got {radius_range}"
+        )
     return lo, hi
 
 

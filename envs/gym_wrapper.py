@@ -18,7 +18,8 @@ class SoftSnakeGymEnv(gym.Env):
     """Single-env gymnasium wrapper around :class:`~envs.soft_snake.SoftSnakeEnv`.
 
     Spaces are float32 Boxes matching the TorchRL specs (physics runs in ``dtype``). The
-    time limit is the env's own (``truncated`` after ``max_steps``). ``reset`` accepts
+    time limit is the env's own (``truncated`` after ``max_steps``); a step after the episode
+    ended changes nothing and returns reward 0 (call ``reset``). ``reset`` accepts
     ``options={"goal": (x, y)}`` (m). ``info`` holds ``success``, ``com``, ``heading``, ``goal``.
     ``render_mode="rgb_array"`` draws the body, the COM path and the goal circle.
     """
@@ -74,7 +75,9 @@ class SoftSnakeGymEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._td is None:
             raise RuntimeError("call reset() before step()")
-        a = torch.as_tensor(np.asarray(action), dtype=self.env.float_dtype).reshape(1, -1)
+        a = torch.as_tensor(np.asarray(action)).reshape(1, -1)
+        if a.is_floating_point():  # other dtypes (complex, int) are refused by the env
+            a = a.to(self.env.float_dtype)
         self._td.set("action", a)
         nxt = self.env.step(self._td).get("next")
         self._td = nxt

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Sequence
 from typing import Literal
@@ -12,6 +13,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from envs.errors import EnvInputError
 from envs.goals import check_goal_region, check_radius_range, sample_goals
 from envs.params import SnakeParams
 from envs.physics import Actuation, SnakeDynamics, SnakeState
@@ -41,6 +43,21 @@ def _fresh_seed() -> int:
     return int.from_bytes(os.urandom(4), "little") >> 1
 
 
+def _positive_int(name: str, value: object, example: str) -> int:
+    """``value`` as an int, or an ``EnvInputError`` unless it is an integer >= 1 (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise EnvInputError(
+            f"{name} must be an int >= 1, got {value!r} ({type(value).__name__}); "
+            f"pass e.g. {name}={example}"
+        )
+    return int(value)
+
+
+def _where(mask: torch.Tensor, new: torch.Tensor, old: torch.Tensor) -> torch.Tensor:
+    """``new`` where ``mask`` ([B] bool) else ``old``, for tensors [B, ...]."""
+    return torch.where(mask.view(-1, *(1,) * (new.dim() - 1)), new, old)
+
+
 def _wrap(x: torch.Tensor) -> torch.Tensor:
     return x - (2.0 * math.pi) * torch.ceil((x - math.pi) / (2.0 * math.pi))
 
@@ -66,8 +83,15 @@ class SoftSnakeEnv(EnvBase):
         sign(a3). Observation (7): [dx, dy, dtheta, B1, B2, B1_prev, B2_prev] in 1/m.
         dx, dy = goal - COM (m); dtheta = folded bearing error (rad, in [-pi/2, pi/2]).
 
-    Out-of-range actions are clipped to the action spec's bounds; an action with NaN/inf or of
-    the wrong shape raises ``ValueError``.
+    Out-of-range actions are clipped to the action spec's bounds; an action with NaN/inf, of
+    the wrong shape or not of a real floating dtype raises ``EnvInputError`` (a ``ValueError``).
+
+    After done: an env that is done (terminated or truncated) is frozen until it is reset: a
+    step leaves its state, observation and ``step_count`` unchanged, its reward is 0 and its
+    done flags stay set, while the other envs of the batch step normally. Reset done envs as
+    TorchRL expects (``reset`` with a ``"_reset"`` mask, or ``step_and_maybe_reset``). A
+    TorchRL ``"_step"`` mask ([B] or [B, 1] bool) in the step input freezes the envs it is
+    False for in the same way.
 
     Besides ``observation``, every step writes ``success`` ([B, 1] bool), ``goal`` ([B, 2], m),
     ``com`` ([B, 2], m), ``heading`` ([B], rad, not wrapped), ``com_vel`` ([B, 2], m/s),
@@ -76,18 +100,22 @@ class SoftSnakeEnv(EnvBase):
 
     Reset with given goals: ``env.reset(TensorDict({"goal": goals}, env.batch_size))``
     (goals [B, 2] in metres); otherwise goals are sampled from ``goal_region`` with the env's
-    own generator (``env.set_seed``). Partial resets follow TorchRL's ``"_reset"`` mask.
+    own generator (``env.set_seed``). Partial resets follow TorchRL's ``"_reset"`` mask. A
+    given goal must be farther than ``params.goal_tolerance`` from the start (the origin), and
+    with ``strict_goals`` inside the ``radius_range`` annulus (1e-6 m slack); else reset raises
+    ``EnvInputError``. The ``goal_region`` sector only steers sampling.
 
     Args:
-        batch_size: number of envs B (an int or a 1-element sequence).
+        batch_size: number of envs B (an int >= 1 or a 1-element sequence).
         action_mode: ``"paper"`` or ``"two_bias"``.
         goal_region: ``"full"``, ``"left"`` (x < 0) or ``"right"`` (x > 0) half of the annulus.
-        radius_range: goal radius range, m.
-        max_steps: time limit in RL steps.
+        radius_range: goal radius range (low, high), m, with goal_tolerance < low <= high.
+        max_steps: time limit in RL steps (an int >= 1).
         dtype: float dtype of the physics and of every float entry.
         device: torch device.
         params: physical constants (defaults of DESIGN.md 2.1).
         seed: seed of the goal generator (random if None).
+        strict_goals: refuse given goals outside the ``radius_range`` annulus.
     """
 
     batch_locked = True
@@ -103,24 +131,31 @@ class SoftSnakeEnv(EnvBase):
         device: torch.device | str = "cpu",
         params: SnakeParams | None = None,
         seed: int | None = None,
+        strict_goals: bool = False,
     ) -> None:
-        if isinstance(batch_size, int):
-            batch_size = (batch_size,)
-        batch_size = torch.Size(batch_size)
-        if len(batch_size) != 1 or batch_size[0] < 1:
-            raise ValueError(f"batch_size must be a positive int (B), got {tuple(batch_size)}")
+        size = tuple(batch_size) if isinstance(batch_size, Sequence) else (batch_size,)
+        if len(size) != 1:
+            raise EnvInputError(
+                f"batch_size must be an int B or a 1-element sequence [B], got {batch_size!r}"
+            )
+        n = _positive_int("batch_size", size[0], "8")
         if action_mode not in ACTION_MODES:
-            raise ValueError(f"unknown action_mode {action_mode!r}; valid: {list(ACTION_MODES)}")
+            raise EnvInputError(f"unknown action_mode {action_mode!r}; valid: {list(ACTION_MODES)}")
         if dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
-        if max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-        super().__init__(device=device, batch_size=batch_size)
+            raise EnvInputError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        self.max_steps = _positive_int("max_steps", max_steps, "150")
+        self.params = params or SnakeParams()
+        self.radius_range = check_radius_range(radius_range)
+        if self.radius_range[0] <= self.params.goal_tolerance:
+            raise EnvInputError(
+                f"radius_range low {self.radius_range[0]} m must exceed goal_tolerance "
+                f"{self.params.goal_tolerance} m (such a goal is reached before the first "
+                "step); pass e.g. radius_range=(0.3, 0.8)"
+            )
+        super().__init__(device=device, batch_size=torch.Size((n,)))
         self.action_mode = action_mode
         self.goal_region = check_goal_region(goal_region)
-        self.radius_range = check_radius_range(radius_range)
-        self.max_steps = int(max_steps)
-        self.params = params or SnakeParams()
+        self.strict_goals = bool(strict_goals)
         self.float_dtype = dtype
         self.dynamics = SnakeDynamics(self.params, dtype=dtype, device=self.device)
         self._rng = torch.Generator()  # CPU: the same goals on every device
@@ -199,7 +234,9 @@ class SoftSnakeEnv(EnvBase):
         goal = None if tensordict is None else tensordict.get("goal", None)
         if goal is None:
             goal = sample_goals(n, self.goal_region, self.radius_range, self._rng, dt)
-        goal = self._check_goal(goal)
+            goal = goal.to(device=dev)
+        else:
+            goal = self._check_goal(goal, mask)
         p = self.params
         m1, m2 = mask[:, None], mask
         s = self._state
@@ -210,9 +247,7 @@ class SoftSnakeEnv(EnvBase):
             heading_rate=torch.where(m2, 0.0, s.heading_rate),
         )
         self._goal = torch.where(m1, goal, self._goal)
-        self._dist0 = torch.where(
-            m2, (self._goal - self._state.com).norm(dim=-1).clamp_min(1e-12), self._dist0
-        )
+        self._dist0 = torch.where(m2, (self._goal - self._state.com).norm(dim=-1), self._dist0)
         for name in ("_bias", "_bias_obs", "_bias_obs_prev"):
             setattr(self, name, torch.where(m1, 0.0, getattr(self, name)))
         self._step_count = torch.where(m1, 0, self._step_count)
@@ -229,14 +264,38 @@ class SoftSnakeEnv(EnvBase):
         out.update({"done": done, "terminated": self._success, "truncated": done & ~self._success})
         return out
 
-    def _check_goal(self, goal: torch.Tensor) -> torch.Tensor:
+    def _check_goal(self, goal: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Given goals [B, 2] (m) as the env's dtype; those of the envs reset (``mask`` [B])
+        must be finite, farther than ``goal_tolerance`` from the origin and, with
+        ``strict_goals``, in the annulus."""
         if goal.shape != (self.n_envs, 2):
-            raise ValueError(
+            raise EnvInputError(
                 f"goal must have shape [B, 2] = [{self.n_envs}, 2] (m), got {tuple(goal.shape)}"
             )
+        if goal.is_complex():
+            raise EnvInputError(f"goal must be real (m), got dtype {goal.dtype}")
         goal = goal.to(device=self.device, dtype=self.float_dtype)
         if not bool(torch.isfinite(goal).all()):
-            raise ValueError("goal contains NaN or inf")
+            raise EnvInputError("goal contains NaN or inf")
+        radius = goal.double().norm(dim=-1)
+        tol, (lo, hi) = self.params.goal_tolerance, self.radius_range
+        bad = mask & (radius <= tol)
+        if self.strict_goals:
+            bad |= mask & ((radius < lo - 1e-6) | (radius > hi + 1e-6))
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0, 0])
+            where = f"goal {tuple(goal[i].tolist())} m of env {i} (radius {radius[i]:.4g} m)"
+            if radius[i] <= tol:
+                raise EnvInputError(
+                    f"{where} is within goal_tolerance {tol} m of the start (0, 0): it is "
+                    "reached before the first step; pass goals farther from the origin, e.g. "
+                    f"in the annulus radius_range={self.radius_range} m"
+                )
+            raise EnvInputError(
+                f"{where} is outside the annulus radius_range={self.radius_range} m "
+                "(strict_goals=True); pass goals inside it, or build the env with "
+                "strict_goals=False or a wider radius_range"
+            )
         return goal
 
     # ------------------------------------------------------------------ step
@@ -245,16 +304,18 @@ class SoftSnakeEnv(EnvBase):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Channel biases [B, 4] (1/m), biases in observation units and direction [B] (+-1).
 
-        The action is validated (shape, finite values) and clipped to the spec's bounds.
+        The action ([B, action_dim]) is validated (shape, real floating dtype, finite values)
+        and clipped to the spec's bounds.
         """
-        a_dim = ACTION_DIMS[self.action_mode]
-        if action.shape != (self.n_envs, a_dim):
-            raise ValueError(
-                f"action must have shape [B, {a_dim}] = [{self.n_envs}, {a_dim}] in "
-                f"{self.action_mode!r} mode, got {tuple(action.shape)}"
+        if action.shape != self.action_spec.shape:
+            raise EnvInputError(self._action_shape_message(action.shape))
+        if not action.is_floating_point():
+            raise EnvInputError(
+                f"action must be a real floating tensor, got dtype {action.dtype}; convert "
+                f"it explicitly, e.g. action.to({self.float_dtype})"
             )
         if not bool(torch.isfinite(action).all()):
-            raise ValueError("action contains NaN or inf")
+            raise EnvInputError("action contains NaN or inf")
         action = action.to(self.float_dtype)
         spec = self.action_spec
         action = torch.maximum(torch.minimum(action, spec.space.high), spec.space.low)
@@ -268,22 +329,51 @@ class SoftSnakeEnv(EnvBase):
             bias = torch.cat((bias_obs, torch.zeros_like(bias_obs)), -1)
         return bias, bias_obs, direction
 
+    def _action_shape_message(self, got: Sequence[int]) -> str:
+        a_dim = ACTION_DIMS[self.action_mode]
+        return (
+            f"action must have shape [B, {a_dim}] = [{self.n_envs}, {a_dim}] in "
+            f"{self.action_mode!r} mode, got {tuple(got)}"
+        )
+
+    def _assert_tensordict_shape(self, tensordict: TensorDictBase) -> None:
+        """TorchRL's input check, as an ``EnvInputError`` naming the expected shapes."""
+        if tensordict.batch_size != self.batch_size:
+            action = tensordict.get("action", None)
+            got = "" if action is None else f"; {self._action_shape_message(action.shape)}"
+            raise EnvInputError(
+                f"the input tensordict must have batch_size {list(self.batch_size)} "
+                f"(env.batch_size), got {list(tensordict.batch_size)}{got}; build it with "
+                "TensorDict({'action': action}, batch_size=env.batch_size)"
+            )
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         bias, bias_obs, direction = self.decode_action(tensordict.get("action"))
+        live = ~(self._success | (self._step_count >= self.max_steps))[:, 0]  # [B]: not done
+        partial = tensordict.get("_step", None)  # TorchRL partial step mask
+        if partial is not None:
+            live = live & partial.reshape(self.n_envs).to(self.device, torch.bool)
         act = Actuation(bias, self._bias, direction)
-        active = torch.ones(self.n_envs, dtype=torch.bool, device=self.device)
-        self._state, success, _, self._clock = self.dynamics.step(
-            self._state, act, self._goal, active
+        state, success, _, clock = self.dynamics.step(self._state, act, self._goal, live)
+        old = self._state
+        self._state = SnakeState(
+            *(_where(live, getattr(state, f), getattr(old, f)) for f in old.__dataclass_fields__)
         )
-        self._last_act = act
-        self._bias = bias
-        self._bias_obs_prev, self._bias_obs = self._bias_obs, bias_obs
-        self._step_count = self._step_count + 1
-        self._success = success[:, None]
+        self._clock = _where(live, clock, self._clock)
+        last = self._last_act
+        self._last_act = Actuation(
+            *(_where(live, getattr(act, f), getattr(last, f)) for f in last.__dataclass_fields__)
+        )
+        self._bias = _where(live, bias, self._bias)
+        self._bias_obs_prev = _where(live, self._bias_obs, self._bias_obs_prev)
+        self._bias_obs = _where(live, bias_obs, self._bias_obs)
+        self._step_count = self._step_count + live[:, None]
+        self._success = _where(live, success[:, None], self._success)
         truncated = (self._step_count >= self.max_steps) & ~self._success
         out = self._observe()
         delta = self._goal - self._state.com
         reward = goal_reward(delta.norm(dim=-1), self._dist0, out["observation"][:, 2], success)
+        reward = torch.where(live, reward, 0.0)
         out.update(
             {
                 "reward": reward[:, None],

@@ -18,6 +18,7 @@ from disa_iql.behavior.checkpoint import load_behavior_policy, save_policy
 from disa_iql.behavior.config import BehaviorConfig
 from disa_iql.behavior.episodes import EpisodeRecorder
 from disa_iql.behavior.sac import _buffer, ber_share, sample_batch
+from disa_iql.errors import CheckpointError
 from disa_iql.networks import NetworkConfig, make_actor
 from envs import SoftSnakeEnv, goal_reward
 from envs.physics import Actuation, SnakeState
@@ -167,7 +168,7 @@ def test_checkpoint_round_trip_without_pickle(tmp_path):
     meta_path.write_text(json.dumps({**loaded_meta, "format": "something-else"}))
     with pytest.raises(ValueError, match="format"):
         load_behavior_policy(tmp_path)
-    with pytest.raises(FileNotFoundError, match="make behavior"):
+    with pytest.raises(CheckpointError, match="make behavior"):
         load_behavior_policy(tmp_path / "missing")
 
 

@@ -90,8 +90,9 @@ def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tmp_path):
     shutil.rmtree(tmp_path / "checkpoints")
     assert run(compose_train(tiny_dataset, algo="bc"), tmp_path) == first
     assert not (tmp_path / "checkpoints").exists()
-    other = run(compose_train(tiny_dataset, "algo.lr_actor=1e-3", algo="bc"), tmp_path)
-    assert other["final_losses"] != first["final_losses"]  # a different config trains anew
+    with pytest.raises(ConfigError, match=r"algo.lr_actor: 0.0001 -> 0.001"):  # never overwritten
+        run(compose_train(tiny_dataset, "algo.lr_actor=1e-3", algo="bc"), tmp_path)
+    assert read_json(tmp_path / "results.json") == first
 
 
 @pytest.mark.parametrize(
@@ -109,7 +110,7 @@ def test_config_errors_are_reported_at_composition(tiny_dataset, override, messa
 
 
 def test_value_errors_are_reported_before_any_work(tiny_dataset, tmp_path):
-    with pytest.raises(ConfigError, match="experiment.eval_interval must be positive"):
+    with pytest.raises(ConfigError, match="experiment.eval_interval=0 is out of range"):
         run(compose_train(tiny_dataset, "experiment.eval_interval=0"), tmp_path)
     with pytest.raises(ConfigError, match="make datasets"):
         run(compose_train(tmp_path / "missing"), tmp_path)

@@ -63,10 +63,10 @@ def test_config_error_is_reported_before_training(tiny_dataset, tmp_path):
     assert "Key 'stpes' not in 'ExperimentConfig'" in output
     assert not (tmp_path / "runs").exists()  # failed at composition: no run directory
 
-    proc = train_cli([*tiny_overrides(tmp_path / "missing")], tmp_path)
+    proc = train_cli([*tiny_overrides(tmp_path / "missing")], tmp_path, full_error=False)
     output = proc.communicate(timeout=120)[0]
-    assert proc.returncode == 1 and "Traceback" not in output
-    assert "config error: task.dataset=" in output and "make datasets" in output
+    assert proc.returncode == 2 and "Traceback" not in output
+    assert "error: task.dataset=" in output and "make datasets" in output
 
 
 def _summary(sweep_dir: Path) -> list[dict[str, str]]:

@@ -44,9 +44,12 @@ def compose_train(dataset: Path, *overrides: str, algo: str = "disa_iql") -> Dic
         return compose("train", overrides=tiny_overrides(dataset, *overrides, algo=algo))
 
 
-def train_cli(args: list[str], cwd: Path, **kwargs: Any) -> subprocess.Popen:
-    """Start ``python -m disa_iql.train ARGS`` in ``cwd`` (stdout/stderr captured)."""
-    env = {**os.environ, "WANDB_SILENT": "true", "HYDRA_FULL_ERROR": "1"}
+def train_cli(
+    args: list[str], cwd: Path, full_error: bool = True, **kwargs: Any
+) -> subprocess.Popen:
+    """Start ``python -m disa_iql.train ARGS`` in ``cwd`` (stdout/stderr captured);
+    ``full_error``: with ``HYDRA_FULL_ERROR=1`` (tracebacks of expected errors too)."""
+    env = {**os.environ, "WANDB_SILENT": "true", "HYDRA_FULL_ERROR": "1" if full_error else "0"}
     return subprocess.Popen(
         [sys.executable, "-m", "disa_iql.train", *args],
         cwd=cwd,

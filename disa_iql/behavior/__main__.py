@@ -20,6 +20,7 @@ from torchrl.record.loggers.wandb import WandbLogger
 
 from disa_iql.behavior.config import BehaviorConfig, register_behavior_configs
 from disa_iql.behavior.sac import train_behavior
+from disa_iql.errors import reported_errors
 from disa_iql.runinfo import code_version, write_json
 
 register_behavior_configs()
@@ -39,6 +40,12 @@ def _logger(cfg: DictConfig, run_dir: Path) -> WandbLogger | None:
 
 @hydra.main(version_base="1.3", config_path="../../conf", config_name="train_behavior")
 def main(cfg: DictConfig) -> None:
+    """``python -m disa_iql.behavior``; expected errors print one line."""
+    with reported_errors():
+        _train(cfg)
+
+
+def _train(cfg: DictConfig) -> None:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     torch.set_num_threads(cfg.threads)
     write_json(run_dir / "config.json", OmegaConf.to_container(cfg, resolve=True))

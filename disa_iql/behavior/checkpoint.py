@@ -17,6 +17,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from disa_iql.errors import CheckpointError
 from disa_iql.networks import NetworkConfig, make_actor
 from envs.action_scaling import unit_to_action
 from envs.soft_snake import SoftSnakeEnv
@@ -92,14 +93,22 @@ def load_behavior_policy(
     meta_path, weights_path = directory / META, directory / WEIGHTS
     for path in (meta_path, weights_path):
         if not path.exists():
-            raise FileNotFoundError(
+            raise CheckpointError(
                 f"behaviour checkpoint file {path} is missing; train one with `make behavior`"
             )
-    meta = json.loads(meta_path.read_text())
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{meta_path} is not valid JSON ({error}); re-export it") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{meta_path} holds no JSON object; re-export the checkpoint")
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        raise CheckpointError(
+            f"{meta_path}: format {meta.get('format')!r}, expected {FORMAT!r}; point "
+            "behavior.checkpoint at a directory written by `make behavior`"
+        )
     if meta.get("weights_sha256") != checkpoint_sha256(directory):
-        raise ValueError(
+        raise CheckpointError(
             f"{weights_path} does not match the weights_sha256 in {meta_path} (an interrupted "
             "or mixed-up write); re-export the checkpoint"
         )

@@ -9,7 +9,7 @@
 
 from disa_iql.data.generate import ExplorationNoise, collect, generate_dataset
 from disa_iql.data.info import episode_summary, format_summary, plot_goal_coverage
-from disa_iql.data.layout import FIELDS, KEYS, METADATA_FILE, DatasetError
+from disa_iql.data.layout import FIELDS, KEYS, METADATA_FILE, DatasetError, DatasetExistsError
 from disa_iql.data.normalize import (
     ACTION_CLIP,
     ActionNormalize,
@@ -36,6 +36,7 @@ __all__ = [
     "METADATA_FILE",
     "BehaviorSource",
     "DatasetError",
+    "DatasetExistsError",
     "ExplorationNoise",
     "NormStats",
     "OfflineDataset",

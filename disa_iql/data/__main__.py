@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 USAGE = """usage:
   python -m disa_iql.data generate [Hydra overrides]   write a dataset (conf/datasets.yaml)
       e.g. dataset=ood behavior_source=scripted dataset.n_episodes=500 out_dir=data
            --multirun dataset=in_dist,ood               both datasets
-  python -m disa_iql.data info PATH [--png FILE]         validate and summarise a dataset"""
+  python -m disa_iql.data info PATH [--png FILE]         validate and summarise a dataset
+An expected error prints one line `error: ...` (exit status 2); --debug shows the traceback."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -17,7 +19,10 @@ def main(argv: list[str] | None = None) -> None:
     if command == "generate":
         from disa_iql.data.app import main as generate
 
-        sys.argv = [f"{sys.argv[0]} generate", *argv[1:]]  # Hydra parses sys.argv
+        overrides = [a for a in argv[1:] if a != "--debug"]
+        if len(overrides) < len(argv) - 1:  # Hydra has no --debug: same as HYDRA_FULL_ERROR=1
+            os.environ["HYDRA_FULL_ERROR"] = "1"
+        sys.argv = [f"{sys.argv[0]} generate", *overrides]  # Hydra parses sys.argv
         generate()
     elif command == "info":
         from disa_iql.data.info import main as info

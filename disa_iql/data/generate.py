@@ -180,6 +180,8 @@ def generate_dataset(
         behavior: description of the policy for metadata (kind, checkpoint path, sha256, ...).
         num_envs: batched env slots B. seed: seeds the env goals and the noise; the data is
             reproducible for equal (seed, num_envs, policy, env_kwargs, noise).
+        overwrite: replace what is at ``path``, which must be one of our datasets (else
+            ``DatasetExistsError``, as without ``overwrite`` when anything is there).
     Returns the metadata written (``metadata.json``).
     """
     noise = noise or ExplorationNoise()

@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
+from disa_iql.errors import reported_errors
 from envs.goals import goal_half
 
 
@@ -108,9 +109,8 @@ def plot_goal_coverage(data: TensorDictBase, png: str | Path, title: str = "") -
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``info PATH [--png FILE] [--json] [--no-checksums]``."""
-    from disa_iql.data.storage import open_dataset
-
+    """``info PATH [--png FILE] [--json] [--no-checksums] [--debug]``; an expected error prints
+    one line ``error: ...`` and exits with status 2 (the traceback with ``--debug``)."""
     parser = argparse.ArgumentParser(prog="python -m disa_iql.data info", description=__doc__)
     parser.add_argument("path", type=Path, help="dataset directory (e.g. data/in_dist)")
     parser.add_argument(
@@ -118,7 +118,14 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--no-checksums", action="store_true", help="skip the SHA-256 pass")
+    parser.add_argument("--debug", action="store_true", help="full tracebacks of errors")
     args = parser.parse_args(argv)
+    with reported_errors(debug=args.debug):
+        _info(args)
+
+
+def _info(args: argparse.Namespace) -> None:
+    from disa_iql.data.storage import open_dataset
 
     dataset = open_dataset(args.path, checksums=not args.no_checksums)
     meta = {**dataset.metadata, "summary": episode_summary(dataset.data)}

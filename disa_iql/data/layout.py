@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from disa_iql.errors import DatasetError  # noqa: F401  (re-exported: disa_iql.data.layout.DatasetError)
+from disa_iql.errors import ConfigError, DatasetError
 
 METADATA_FILE = "metadata.json"
 FORMAT = "disa-iql-offline-dataset"
@@ -21,6 +21,22 @@ FORMAT_VERSION = 1
 FLOAT_DTYPE = torch.float32
 
 NestedKey = tuple[str, ...]
+
+
+class DatasetExistsError(DatasetError, FileExistsError):
+    """Something is already at a dataset's output path and may not be replaced."""
+
+
+def check_dataset_name(name: object, key: str = "dataset.name") -> str:
+    """``name`` if it is a plain directory name (not empty, no path separator, no leading
+    ``.``: no ``..``, no hidden name); else ``ConfigError`` naming ``key``."""
+    if not isinstance(name, str) or not name or name[0] == "." or any(c in name for c in "/\\\0"):
+        raise ConfigError(
+            f"{key}={name!r} is not a valid dataset name: it must be a non-empty directory name "
+            "without path separators that does not start with '.' (e.g. my_dataset; the "
+            "parent directory is chosen separately, e.g. with out_dir)"
+        )
+    return name
 
 
 @dataclass(frozen=True)

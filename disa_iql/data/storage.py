@@ -22,6 +22,7 @@ from disa_iql.data.layout import FIELDS, key_name
 from disa_iql.data.normalize import NormStats
 from disa_iql.data.preprocess import Preprocess, preprocess_transform
 from disa_iql.data.validate import check_arrays, check_contents, read_metadata
+from disa_iql.data.writer import recover
 
 
 class ReadOnlyTensorStorage(TensorStorage):
@@ -143,9 +144,13 @@ def open_dataset(path: str | Path, checksums: bool = True) -> OfflineDataset:
     """Validate and open the dataset at ``path`` read-only; raises ``DatasetError`` if broken.
 
     ``checksums=False`` skips the SHA-256 pass (a few seconds on the default datasets); the
-    shape, size, value and episode-boundary checks always run.
+    shape, size, value and episode-boundary checks always run. If nothing is at ``path`` but
+    an interrupted overwrite left the previous dataset aside, it is moved back first (with a
+    warning).
     """
     path = Path(path).absolute()
+    if not path.exists():
+        recover(path)
     metadata = read_metadata(path)
     check_arrays(path, metadata, checksums=checksums)
     data = map_arrays(path, metadata)

@@ -1,15 +1,20 @@
 """Checks run when a dataset is opened; each failure raises ``DatasetError`` naming the file.
 
-Order: ``metadata.json`` (present, parseable, complete, right format) -> array files (every
-key listed with the expected shape and dtype, file present and of the exact size, tensordict's
-``meta.json`` in agreement, SHA-256 unchanged) -> contents (finite floats, episode boundaries).
-File sizes are checked before anything is memory-mapped: ``TensorDict.load_memmap`` would
-silently extend a truncated file with zeros.
+Order: ``metadata.json`` (present, a JSON object, complete, right format, sizes and
+normalisation statistics consistent with the env) -> array files (every key listed with the
+expected shape and dtype, file inside the dataset directory and of the exact size
+``prod(shape) * itemsize``, tensordict's ``meta.json`` in agreement, SHA-256 unchanged) ->
+contents (finite floats, rewards within the recorded range, episode boundaries). File sizes
+are checked before anything is memory-mapped: ``TensorDict.load_memmap`` would silently
+extend a truncated file with zeros.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -19,18 +24,35 @@ from disa_iql.data.layout import (
     FIELDS,
     FORMAT,
     FORMAT_VERSION,
+    KEYS,
     METADATA_FILE,
     DatasetError,
     expected_arrays,
     key_name,
 )
-from disa_iql.data.writer import sha256_file
+from envs.soft_snake import ACTION_DIMS, ACTION_MODES, OBS_DIMS, SoftSnakeEnv
 
 REGENERATE = "regenerate it with `python -m disa_iql.data generate`"
+#: entries every ``metadata.json["arrays"][key]`` holds
+ARRAY_ENTRY_KEYS = ("file", "shape", "dtype", "nbytes", "sha256")
+#: the files and directories of a dataset (anything else in it is not ours)
+DATASET_FILES = frozenset(
+    {METADATA_FILE, "meta.json", "next/meta.json", *(f"{key_name(k)}.memmap" for k in KEYS)}
+)
+DATASET_DIRS = frozenset({"next"})
+
+
+def sha256_file(path: Path, block: int = 1 << 22) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while data := f.read(block):
+            digest.update(data)
+    return digest.hexdigest()
 
 
 def read_metadata(path: Path) -> dict:
-    """Parse ``path/metadata.json`` and check the completion marker and format."""
+    """Parse ``path/metadata.json``: completion marker, format, sizes, normalisation."""
     file = path / METADATA_FILE
     if not path.is_dir():
         raise DatasetError(f"{path}: no dataset directory here; {REGENERATE}")
@@ -41,8 +63,13 @@ def read_metadata(path: Path) -> dict:
         )
     try:
         meta = json.loads(file.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetError(f"{file}: not valid JSON ({err}); {REGENERATE}") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(
+            f"{file}: holds a JSON {'null' if meta is None else type(meta).__name__}, expected "
+            f"an object; {REGENERATE}"
+        )
     if meta.get("format") != FORMAT:
         raise DatasetError(f"{file}: format is {meta.get('format')!r}, expected {FORMAT!r}")
     if meta.get("format_version") != FORMAT_VERSION:
@@ -52,33 +79,132 @@ def read_metadata(path: Path) -> dict:
         )
     if meta.get("complete") is not True:
         raise DatasetError(f"{file}: no completion marker (the write did not finish); {REGENERATE}")
-    for name in ("n_transitions", "n_episodes", "obs_dim", "act_dim", "arrays"):
+    for name in ("n_transitions", "n_episodes", "obs_dim", "act_dim", "arrays", "normalization"):
         if name not in meta:
             raise DatasetError(f"{file}: required entry {name!r} is missing; {REGENERATE}")
+    for name in ("n_transitions", "n_episodes", "obs_dim", "act_dim"):
+        value = meta[name]
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise DatasetError(f"{file}: {name} = {value!r}, expected a positive integer")
+    if meta["n_episodes"] > meta["n_transitions"]:
+        raise DatasetError(f"{file}: n_episodes > n_transitions; {REGENERATE}")
+    if not isinstance(meta["arrays"], dict):
+        raise DatasetError(f"{file}: 'arrays' is not a JSON object; {REGENERATE}")
+    check_normalization(file, meta)
     return meta
+
+
+def _env_action_bounds(file: Path, meta: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The env's action bounds for ``meta["env"]["action_mode"]`` (dims checked too)."""
+    env = meta.get("env")
+    mode = env.get("action_mode") if isinstance(env, dict) else None
+    if mode not in ACTION_MODES:
+        raise DatasetError(
+            f"{file}: env.action_mode is {mode!r}, expected one of {list(ACTION_MODES)}"
+        )
+    dims = {"act_dim": ACTION_DIMS[mode], "obs_dim": OBS_DIMS[mode]}
+    for name, dim in dims.items():
+        if meta[name] != dim:
+            raise DatasetError(
+                f"{file}: {name} = {meta[name]}, but action mode {mode!r} has {dim}; {REGENERATE}"
+            )
+    space = SoftSnakeEnv(1, action_mode=mode).action_spec.space
+    return space.low[0].double(), space.high[0].double()
+
+
+def check_normalization(file: Path, meta: dict) -> None:
+    """``meta["normalization"]``: finite, of the env's sizes, low < high, min < max, std >= 0."""
+    norm = meta["normalization"]
+    if not isinstance(norm, dict):
+        raise DatasetError(f"{file}: 'normalization' is not a JSON object; {REGENERATE}")
+    sizes = {"action_low": meta["act_dim"], "action_high": meta["act_dim"]}
+    sizes |= {"reward_min": None, "reward_max": None}
+    sizes |= {"obs_mean": meta["obs_dim"], "obs_std": meta["obs_dim"]}
+    values = {}
+    for name, size in sizes.items():
+        if name not in norm:
+            raise DatasetError(f"{file}: normalization.{name} is missing; {REGENERATE}")
+        value = norm[name]
+        items = [value] if size is None else value if isinstance(value, list) else None
+        if (
+            items is None
+            or (size is not None and len(items) != size)
+            or not all(_finite_number(x) for x in items)
+        ):
+            expected = "a finite number" if size is None else f"a list of {size} finite numbers"
+            raise DatasetError(
+                f"{file}: normalization.{name} = {value!r}, expected {expected}; {REGENERATE}"
+            )
+        values[name] = torch.tensor(items, dtype=torch.float64)
+    low, high = values["action_low"], values["action_high"]
+    problems = (
+        (bool((low >= high).any()), "action_low must be < action_high in every dimension"),
+        (bool(values["reward_min"] >= values["reward_max"]), "reward_min must be < reward_max"),
+        (bool((values["obs_std"] < 0).any()), "obs_std must be >= 0"),
+    )
+    for bad, problem in problems:
+        if bad:
+            raise DatasetError(f"{file}: normalization: {problem}; {REGENERATE}")
+    env_low, env_high = _env_action_bounds(file, meta)
+    if bool((low < env_low - 1e-6).any() or (high > env_high + 1e-6).any()):
+        raise DatasetError(
+            f"{file}: normalization action bounds [{low.tolist()}, {high.tolist()}] lie outside "
+            f"the env's [{env_low.tolist()}, {env_high.tolist()}]; {REGENERATE}"
+        )
+
+
+def _finite_number(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _array_file(path: Path, name: str, entry: object) -> Path:
+    """The file of ``arrays[name]``, checked to be listed completely and inside ``path``."""
+    meta_file = path / METADATA_FILE
+    if not isinstance(entry, dict):
+        raise DatasetError(f"{meta_file}: arrays.{name} is not a JSON object; {REGENERATE}")
+    for key in ARRAY_ENTRY_KEYS:
+        if key not in entry:
+            raise DatasetError(f"{meta_file}: arrays.{name}.{key} is missing; {REGENERATE}")
+    rel = entry["file"]
+    if not isinstance(rel, str) or not rel or Path(rel).is_absolute() or ".." in Path(rel).parts:
+        raise DatasetError(
+            f"{meta_file}: arrays.{name}.file = {rel!r} must be a relative path inside the "
+            f"dataset directory; {REGENERATE}"
+        )
+    file = path / rel
+    if not file.resolve().is_relative_to(path.resolve()):
+        raise DatasetError(f"{file}: (key {name!r}) links outside the dataset directory {path}")
+    return file
 
 
 def check_arrays(path: Path, meta: dict, checksums: bool = True) -> None:
     """Every expected key is listed, has the right shape / dtype and an intact file."""
     listed = meta["arrays"]
     expected = expected_arrays(meta["n_transitions"], meta["obs_dim"], meta["act_dim"])
+    itemsize = {key_name(f.key): f.dtype.itemsize for f in FIELDS}
     for name, (shape, dtype) in expected.items():
         if name not in listed:
             raise DatasetError(f"{path / METADATA_FILE}: key {name!r} is missing; {REGENERATE}")
         entry = listed[name]
-        file = path / entry["file"]
+        file = _array_file(path, name, entry)
         if entry["shape"] != shape or entry["dtype"] != dtype:
             raise DatasetError(
                 f"{file}: key {name!r} has shape {entry['shape']} and dtype {entry['dtype']}, "
                 f"expected shape {shape} and dtype {dtype}; {REGENERATE}"
             )
+        nbytes = math.prod(shape) * itemsize[name]
+        if entry["nbytes"] != nbytes:
+            raise DatasetError(
+                f"{file}: metadata.json records nbytes {entry['nbytes']!r} for key {name!r}, but "
+                f"shape {shape} of {dtype} is {nbytes} bytes; {REGENERATE}"
+            )
         if not file.is_file():
             raise DatasetError(f"{file}: missing (key {name!r}); {REGENERATE}")
         size = file.stat().st_size
-        if size != entry["nbytes"]:
+        if size != nbytes:
             raise DatasetError(
-                f"{file}: {size} bytes, expected {entry['nbytes']} (truncated or interrupted "
-                f"write?); {REGENERATE}"
+                f"{file}: {size} bytes, expected {nbytes} (truncated or interrupted write, or "
+                f"edited metadata.json?) for shape {shape}; {REGENERATE}"
             )
         _check_tensordict_meta(file, name.rsplit("/", 1)[-1], shape, dtype)
         if checksums and sha256_file(file) != entry["sha256"]:
@@ -92,8 +218,10 @@ def _check_tensordict_meta(file: Path, leaf: str, shape: list[int], dtype: str) 
     meta_file = file.parent / "meta.json"
     try:
         entry = json.loads(meta_file.read_text())[leaf]
-    except (OSError, json.JSONDecodeError, KeyError) as err:
+    except (OSError, ValueError, KeyError, TypeError) as err:
         raise DatasetError(f"{meta_file}: unreadable or without {leaf!r} ({err!r})") from None
+    if not isinstance(entry, dict):
+        raise DatasetError(f"{meta_file}: {leaf!r} is not a JSON object; {REGENERATE}")
     if entry.get("shape") != shape or entry.get("dtype") != f"torch.{dtype}":
         raise DatasetError(
             f"{meta_file}: {leaf!r} is recorded with shape {entry.get('shape')} and dtype "
@@ -102,7 +230,8 @@ def _check_tensordict_meta(file: Path, leaf: str, shape: list[int], dtype: str) 
 
 
 def check_contents(path: Path, data: TensorDictBase, meta: dict) -> None:
-    """Finite floats; episodes contiguous, steps 0..L-1, done exactly on each last step."""
+    """Finite floats; rewards in the recorded range; episodes contiguous, steps 0..L-1, done
+    exactly on each last step."""
     arrays = meta["arrays"]
 
     def fail(name: str, problem: str) -> DatasetError:
@@ -114,6 +243,13 @@ def check_contents(path: Path, data: TensorDictBase, meta: dict) -> None:
             if bool(bad.any()):
                 row = int(bad.reshape(len(data), -1).any(-1).nonzero()[0])
                 raise fail(key_name(field.key), f"NaN or inf (first at row {row})")
+    reward, norm = data.get(("next", "reward")), meta["normalization"]
+    if float(reward.min()) < norm["reward_min"] or float(reward.max()) > norm["reward_max"]:
+        raise fail(
+            "next/reward",
+            f"rewards in [{float(reward.min())}, {float(reward.max())}] lie outside the range "
+            f"[{norm['reward_min']}, {norm['reward_max']}] recorded in {METADATA_FILE}",
+        )
     episode, step = data.get("episode"), data.get("step")
     done = data.get(("next", "done"))[:, 0]
     n = len(data)
@@ -144,6 +280,36 @@ def check_contents(path: Path, data: TensorDictBase, meta: dict) -> None:
     terminated, truncated = data.get(("next", "terminated")), data.get(("next", "truncated"))
     if bool((done != (terminated | truncated)[:, 0]).any()):
         raise fail("next/done", "done != terminated | truncated")
+
+
+def not_a_dataset(path: Path) -> str | None:
+    """Why ``path`` is not one of our dataset directories, or ``None`` if it is one.
+
+    Only the identity is checked (our ``metadata.json`` format, no file or directory that a
+    dataset does not have), not the integrity: a damaged dataset is still ours to replace.
+    """
+    if path.is_symlink() or not path.is_dir():
+        return "a symbolic link" if path.is_symlink() else "not a directory"
+    try:
+        meta = json.loads((path / METADATA_FILE).read_text())
+    except (OSError, ValueError):
+        return f"no readable {METADATA_FILE}"
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        return f"its {METADATA_FILE} is not of format {FORMAT!r}"
+    for entry in sorted(_entries(path)):
+        name = entry.relative_to(path).as_posix()
+        ours = name in DATASET_DIRS if entry.is_dir() else name in DATASET_FILES
+        if entry.is_symlink() or not ours:
+            return f"it holds {entry}, which is not a dataset file"
+    return None
+
+
+def _entries(path: Path) -> Iterator[Path]:
+    """Everything in ``path`` and in its dataset subdirectories (links are not followed)."""
+    for entry in path.iterdir():
+        yield entry
+        if entry.name in DATASET_DIRS and entry.is_dir() and not entry.is_symlink():
+            yield from entry.iterdir()
 
 
 def _first(mask: torch.Tensor) -> int:

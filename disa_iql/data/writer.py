@@ -1,34 +1,137 @@
-"""Atomic, streamed dataset writes: chunks -> temporary sibling dir -> ``os.replace``.
+"""Atomic, streamed dataset writes: chunks -> temporary sibling dir -> rename into place.
 
 Nothing appears at the final path until every array is written, checksummed and
-``metadata.json`` (with ``"complete": true``) exists; an exception or Ctrl-C removes the
-temporary directory, and a killed process leaves only a hidden ``.<name>.partial-*``
-directory that has no ``metadata.json`` and so never opens.
+``metadata.json`` (with ``"complete": true``) exists. The temporary directory
+``.<name>.partial-*`` holds a ``lock`` file that its writer keeps locked (``flock``) while it
+runs; an exception or Ctrl-C removes the directory, and a killed process leaves it behind,
+without ``metadata.json``, so it never opens.
+
+Replacing a dataset (``overwrite=True``; only ever a directory that is one of our datasets)
+takes two renames: the old dataset to ``<partial>/replaced``, then the new one to the path. If
+the process dies between them, ``recover`` (run by the next writer, and by ``open_dataset``
+when the path is missing) moves ``replaced`` back to the path; the next writer also deletes
+the leftovers whose writer is gone.
 """
 
 from __future__ import annotations
 
-import hashlib
+import contextlib
+import fcntl
 import json
 import os
 import shutil
 import stat
 import tempfile
+import time
+import warnings
 from pathlib import Path
 from types import TracebackType
 
 from tensordict import TensorDict, TensorDictBase
 
-from disa_iql.data.layout import FORMAT, FORMAT_VERSION, KEYS, METADATA_FILE, dtype_name, key_name
+from disa_iql.data.layout import (
+    FORMAT,
+    FORMAT_VERSION,
+    KEYS,
+    METADATA_FILE,
+    DatasetExistsError,
+    check_dataset_name,
+    dtype_name,
+    key_name,
+)
+from disa_iql.data.validate import not_a_dataset, sha256_file
+
+__all__ = ["DatasetWriter", "partial_dirs", "recover", "sha256_file"]
+
+PARTIAL = ".partial-"
+LOCK_FILE = "lock"
+REPLACED = "replaced"
+DISCARDED = "discarded"
+#: a leftover without a lock file (written before writers locked) is deleted after this age
+UNLOCKED_STALE_S = 24 * 3600.0
 
 
-def sha256_file(path: Path, block: int = 1 << 22) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while data := f.read(block):
-            digest.update(data)
-    return digest.hexdigest()
+def partial_dirs(path: Path) -> list[Path]:
+    """The temporary directories of writes to ``path`` (``.<name>.partial-XXXXXXXX``)."""
+    prefix = f".{path.name}{PARTIAL}"
+    try:
+        siblings = list(path.parent.iterdir())
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    return sorted(
+        p
+        for p in siblings
+        if p.name.startswith(prefix)
+        and "." not in p.name[len(prefix) :]
+        and p.is_dir()
+        and not p.is_symlink()
+    )
+
+
+def recover(path: Path, clean: bool = False) -> bool:
+    """Finish what killed writes to ``path`` left: move back a dataset that an interrupted
+    overwrite left in ``<partial>/replaced`` (if the path is missing); with ``clean``, delete
+    the leftovers whose writer is gone. Returns whether a dataset was restored."""
+    restored = False
+    for partial in partial_dirs(path):
+        state, fd = _claim(partial)
+        try:
+            if state != "live" and _restore(partial, path):
+                restored = True
+                warnings.warn(
+                    f"{path}: restored the dataset that an interrupted overwrite had moved to "
+                    f"{partial / REPLACED}",
+                    stacklevel=2,
+                )
+            stale = state == "gone" or (state == "unlocked" and _age(partial) > UNLOCKED_STALE_S)
+            if clean and stale:
+                shutil.rmtree(partial, ignore_errors=True)
+        finally:
+            if fd is not None:
+                os.close(fd)
+    return restored
+
+
+def _claim(partial: Path) -> tuple[str, int | None]:
+    """The state of the writer of ``partial``: ``"live"`` (it holds the lock), ``"gone"`` (the
+    returned fd now holds it) or ``"unlocked"`` (no lock file: written before writers locked,
+    or being created right now)."""
+    try:
+        fd = os.open(partial / LOCK_FILE, os.O_RDWR)
+    except FileNotFoundError:
+        return "unlocked", None
+    except OSError:
+        return "live", None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return "live", None
+    return "gone", fd
+
+
+def _age(path: Path) -> float:
+    try:
+        return time.time() - path.stat().st_mtime
+    except FileNotFoundError:
+        return 0.0
+
+
+def _restore(partial: Path, path: Path) -> bool:
+    """Move ``partial/replaced`` back to ``path`` if nothing is at the path."""
+    replaced = partial / REPLACED
+    if path.exists() or path.is_symlink() or not replaced.is_dir():
+        return False
+    try:
+        _rename(replaced, path)
+    except FileNotFoundError:  # another process restored it first
+        return False
+    return True
+
+
+def _rename(src: Path, dst: Path) -> None:
+    """``os.replace`` (one function, so that tests can interrupt a publish between renames)."""
+    os.replace(src, dst)
 
 
 class DatasetWriter:
@@ -37,22 +140,41 @@ class DatasetWriter:
     Use as a context manager: ``write(chunk)`` for each chunk (a TensorDict [n] with the
     layout's keys, episodes whole and contiguous), ``consolidate()`` (the arrays, to compute
     statistics from) and ``publish(metadata)``. Leaving the block without ``publish``
-    (exception, KeyboardInterrupt) deletes everything written.
+    (exception, KeyboardInterrupt) deletes everything written. ``overwrite=True`` replaces
+    what is at ``path`` only if it is one of our datasets (``DatasetExistsError`` otherwise).
     """
 
     def __init__(self, path: str | Path, overwrite: bool = False) -> None:
-        self.path = Path(path).absolute()
-        if self.path.exists() and not overwrite:
-            raise FileExistsError(
-                f"{self.path} already exists; delete it or pass overwrite=True "
-                "(Hydra: overwrite=true) to replace it"
-            )
+        self.path = Path(os.path.abspath(path))
+        check_dataset_name(self.path.name, key=f"DatasetWriter({str(path)!r}): name")
+        self.overwrite = overwrite
+        recover(self.path, clean=True)
+        self._check_target()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        prefix = f".{self.path.name}.partial-"
+        prefix = f".{self.path.name}{PARTIAL}"
         self._tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=self.path.parent))
+        self._lock = os.open(self._tmp / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o600)
+        with contextlib.suppress(OSError):  # no flock here: leftovers then are never cleaned
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._staged = self._tmp / "dataset"
         self._chunks: list[Path] = []
         self.n_transitions = 0
+
+    def _check_target(self) -> None:
+        """Raise ``DatasetExistsError`` unless ``path`` is free or a dataset we may replace."""
+        if not (self.path.exists() or self.path.is_symlink()):
+            return
+        if not self.overwrite:
+            raise DatasetExistsError(
+                f"{self.path} already exists; delete it or pass overwrite=True "
+                "(Hydra: overwrite=true) to replace it"
+            )
+        problem = not_a_dataset(self.path)
+        if problem:
+            raise DatasetExistsError(
+                f"{self.path}: refusing to overwrite it, it is not a dataset ({problem}); move "
+                "or delete it yourself, or write elsewhere (out_dir=..., dataset.name=...)"
+            )
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -63,7 +185,11 @@ class DatasetWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        try:
+            _restore(self._tmp, self.path)  # an exception between the two renames of publish
+            shutil.rmtree(self._tmp, ignore_errors=True)
+        finally:
+            os.close(self._lock)
 
     def write(self, chunk: TensorDictBase) -> None:
         """Stream one chunk [n] to a memmap under the temporary directory."""
@@ -120,13 +246,28 @@ class DatasetWriter:
         return self.path
 
     def _publish(self, staged: Path) -> None:
-        old = None
+        """Old dataset (if any) -> ``<partial>/replaced``, staged -> path, old -> discarded."""
+        self._check_target()  # the path may have changed since __init__
+        old = self._tmp / REPLACED
         if self.path.exists():
-            old = self._tmp / "replaced"
-            os.replace(self.path, old)
-        os.replace(staged, self.path)
-        if old is not None:
-            shutil.rmtree(old)
+            _rename(self.path, old)
+        try:
+            _rename(staged, self.path)
+        except BaseException:
+            _restore(self._tmp, self.path)
+            raise
+        _fsync_dir(self.path.parent)
+        if old.exists():  # no longer restorable: __exit__ deletes it
+            _rename(old, self._tmp / DISCARDED)
+
+
+def _fsync_dir(path: Path) -> None:
+    """Flush a directory's entries (the renames) to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _fsync_and_protect(root: Path) -> None:

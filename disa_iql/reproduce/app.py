@@ -14,6 +14,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from disa_iql.errors import reported_errors
 from disa_iql.reproduce import baselines
 from disa_iql.reproduce.collect import Cell, collect
 from disa_iql.reproduce.config import What  # (importing registers the schemas)
@@ -150,9 +151,8 @@ def main(cfg: DictConfig) -> None:
     overrides = HydraConfig.get().overrides.task
     command = shlex.join(["python", "-m", "disa_iql.reproduce", *overrides])
     try:
-        reproduce(cfg, command)
-    except ReproduceError as error:
-        raise SystemExit(f"reproduce: {error}") from None
+        with reported_errors():  # ReproduceError, ConfigError, ...: one line
+            reproduce(cfg, command)
     except KeyboardInterrupt:
         raise SystemExit("reproduce: interrupted; finished runs are kept, rerun the same "
                          "command to resume") from None  # fmt: skip

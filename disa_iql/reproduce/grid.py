@@ -14,13 +14,14 @@ import sys
 from pathlib import Path
 
 from disa_iql.behavior.checkpoint import WEIGHTS, checkpoint_sha256
+from disa_iql.errors import UserError
 from disa_iql.reproduce.config import ProfileConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_CHECKPOINT = REPO_ROOT / "checkpoints" / "behavior"
 
 
-class ReproduceError(RuntimeError):
+class ReproduceError(UserError, RuntimeError):
     """A step that cannot go on; the message names the problem and the fix."""
 
 

@@ -6,7 +6,9 @@ restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and write
     run_dir/config.yaml, config.json      resolved config
     run_dir/code_version.json
     run_dir/metrics.csv, metrics.json     one row per log / evaluation step
-    run_dir/checkpoints/latest.pt         weights-only, atomic (see checkpoint.py)
+    run_dir/checkpoints/latest.pt         weights-only, atomic, SHA-256 sidecar (checkpoint.py)
+    run_dir/checkpoints/previous.pt       the checkpoint before, for a damaged latest.pt
+    run_dir/.lock                         while a run writes the directory (lock.py)
     run_dir/eval/                         final evaluation: metrics.json, trajectories.npz/.png
     run_dir/curves.png                    periodic evaluations against steps
     run_dir/results.json                  final metrics, losses, timings
@@ -34,14 +36,17 @@ from torchrl.record.loggers.wandb import WandbLogger
 from disa_iql.algorithms import Algorithm
 from disa_iql.counts import VisitationCounter
 from disa_iql.data import OfflineDataset, Preprocess, open_dataset
+from disa_iql.data.validate import read_metadata
+from disa_iql.errors import reported_errors
 from disa_iql.evaluate import evaluate_policy, save_evaluation
 from disa_iql.runinfo import MetricsTable, code_version, write_json
 from disa_iql.train.checkpoint import (
     LATEST,
     RunMeta,
     build_algorithm,
+    checkpoints_in,
     env_policy,
-    load_checkpoint,
+    load_resumable,
     restore,
     save_checkpoint,
 )
@@ -55,6 +60,7 @@ from disa_iql.train.config import (
     validate,
 )
 from disa_iql.train.figures import plot_training_curves
+from disa_iql.train.lock import RunLock
 from disa_iql.train.loop import train_loop
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -76,6 +82,36 @@ def _identity(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in flat.items() if not any(k.startswith(r) for r in RUNTIME_KEYS)}
 
 
+#: the config keys whose values become directories of the run and sweep paths (train.yaml)
+def _changes(saved: dict[str, Any], now: dict[str, Any]) -> str:
+    """``key: saved -> now`` for every identity key that differs (``""``: the same run)."""
+    a, b = _identity(saved), _identity(now)
+    changed = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    return ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in changed)
+
+
+def _read_record(path: Path) -> Any:
+    """A run record (JSON) of the run directory; a ConfigError naming it when unreadable."""
+    try:
+        return json.loads(path.read_text())
+    except ValueError as error:
+        raise ConfigError(
+            f"{path} is not valid JSON ({error}); delete the run directory {path.parent} or "
+            "choose another hydra.run.dir"
+        ) from None
+
+
+def check_same_run(run_dir: Path, config: dict[str, Any]) -> None:
+    """Refuse ``run_dir`` when its ``config.json`` is of another config (before anything is
+    written there): the message lists the changed keys."""
+    config_file = run_dir / "config.json"
+    if config_file.exists() and (diff := _changes(_read_record(config_file), config)):
+        raise ConfigError(
+            f"{run_dir} holds a run of a different config ({config_file.name}: {diff}); choose "
+            "another hydra.run.dir for the new config or delete the old run directory"
+        )
+
+
 def finished_results(run_dir: Path, config: dict[str, Any]) -> dict[str, Any] | None:
     """The results of a finished run of ``config`` in ``run_dir`` read from its records alone
     (``results.json`` at the full step count and ``config.json`` of the same identity), e.g.
@@ -83,25 +119,25 @@ def finished_results(run_dir: Path, config: dict[str, Any]) -> dict[str, Any] | 
     results_file, config_file = run_dir / "results.json", run_dir / "config.json"
     if not (results_file.exists() and config_file.exists()):
         return None
-    results = json.loads(results_file.read_text())
-    same = _identity(json.loads(config_file.read_text())) == _identity(config)
+    results = _read_record(results_file)
+    same = not _changes(_read_record(config_file), config)
     return results if same and results.get("steps") == config["experiment"]["steps"] else None
 
 
 def resume_state(path: Path, cfg: DictConfig, config: dict[str, Any]) -> dict[str, Any] | None:
-    """The checkpoint to continue from (``None`` for a fresh run); refuses a foreign one."""
-    if not path.exists():
+    """The checkpoint to continue from: ``path`` (``latest.pt``), else ``previous.pt`` beside
+    it when ``path`` is damaged (:func:`load_resumable`); ``None`` for a fresh run. Refuses a
+    checkpoint of another config."""
+    found = load_resumable(path.parent)
+    if found is None:
         return None
-    state = load_checkpoint(path)
+    state, path = found
     if not cfg.resume:
         raise ConfigError(
             f"{path} holds a checkpoint at step {state['step']} and resume=false; rerun with "
             "resume=true to continue it, delete it, or choose another hydra.run.dir"
         )
-    saved, now = _identity(state["meta"]["config"]), _identity(config)
-    changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
-    if changed:
-        diff = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in changed)
+    if diff := _changes(state["meta"]["config"], config):
         raise ConfigError(
             f"{path} was written by a different config ({diff}); choose another "
             "hydra.run.dir for the new config or delete the old run directory"
@@ -165,8 +201,20 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads)
     config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    check_dataset_matches(cfg, read_metadata(dataset_root))
+    with RunLock(run_dir):  # one writer per run directory
+        return _train(cfg, run_dir, config, dataset_root, device)
+
+
+def _train(
+    cfg: DictConfig, run_dir: Path, config: dict[str, Any], dataset_root: Path,
+    device: torch.device,
+) -> dict[str, Any]:  # fmt: skip
+    """:func:`run` once the run directory is locked: resume or start, train, evaluate."""
+    check_same_run(run_dir, config)
     ckpt_path = run_dir / "checkpoints" / LATEST
-    if cfg.resume and not ckpt_path.exists() and (found := finished_results(run_dir, config)):
+    no_checkpoint = not checkpoints_in(ckpt_path.parent)
+    if cfg.resume and no_checkpoint and (found := finished_results(run_dir, config)):
         print(f"{run_dir} is complete (results.json of the same config); kept")
         return found
     state = resume_state(ckpt_path, cfg, config)
@@ -175,7 +223,6 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         print(f"{run_dir} is complete (step {state['step']}); results.json kept")
         return json.loads((run_dir / "results.json").read_text())
     ds = open_dataset(dataset_root)
-    check_dataset_matches(cfg.task, ds.metadata)
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(config, run_dir / "config.yaml")
     write_json(run_dir / "config.json", config)
@@ -260,9 +307,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 def main(cfg: DictConfig) -> dict[str, Any]:
     """``python -m disa_iql.train`` / ``disa-train``."""
     hydra_cfg = HydraConfig.get()
-    try:
+    if hydra_cfg.mode == RunMode.MULTIRUN:  # the launcher records a failed job; the summary
+        return run(cfg, Path(hydra_cfg.runtime.output_dir))  # lists it with its message
+    with reported_errors():
         return run(cfg, Path(hydra_cfg.runtime.output_dir))
-    except ConfigError as error:
-        if hydra_cfg.mode == RunMode.MULTIRUN:
-            raise  # the launcher records the failed job; the summary lists it
-        raise SystemExit(f"config error: {error}") from None

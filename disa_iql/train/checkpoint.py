@@ -12,13 +12,22 @@ Checkpoints of format ``disa-iql-train-v1`` (before policy heads and preprocessi
 load as what they were: a ``tanh_normal`` actor on raw observations, min-max rewards and
 bootstrapped time limits (:func:`upgrade_state`).
 
-It is written to ``latest.pt.tmp``, flushed to disk and renamed over ``latest.pt``: a crash
-mid-write leaves the previous checkpoint intact.
+Every checkpoint has a SHA-256 sidecar (``latest.pt.sha256``, ``sha256sum`` format), checked on
+every load: a mismatch or an unreadable file is a :class:`CheckpointError` naming the file.
+Files of older versions without a sidecar load unverified (with a one-time warning). The last
+two checkpoints are kept: a save renames an intact ``latest.pt`` (and its sidecar) to
+``previous.pt``, then renames the new file, written and fsynced under a name of its own, over
+``latest.pt``; at every instant one of the two verifies, and :func:`load_resumable` falls back
+to ``previous.pt`` when ``latest.pt`` does not.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,10 +38,16 @@ from disa_iql.algorithms import Algorithm, make_algorithm
 from disa_iql.behavior.checkpoint import UnitActionPolicy
 from disa_iql.data.normalize import NormStats
 from disa_iql.data.preprocess import Preprocess, observation_norm
+from disa_iql.errors import CheckpointError
+from disa_iql.runinfo import replace_atomically, temporary_path
 
 FORMAT = "disa-iql-train-v2"
 V1_FORMAT = "disa-iql-train-v1"
 LATEST = "latest.pt"
+PREVIOUS = "previous.pt"  # the checkpoint before latest.pt, kept for a corrupted latest.pt
+CHECKSUM_SUFFIX = ".sha256"
+#: keys every training checkpoint holds
+KEYS = frozenset({"format", "step", "meta", "loss", "optimizer", "rng", "metrics"})
 #: what v1 checkpoints were trained with (the project's choices before policy heads)
 V1_PREPROCESS = {"observation": "raw", "reward": "minmax", "time_limit": "truncation"}
 V1_HEAD = "tanh_normal"
@@ -101,6 +116,66 @@ def _to_cpu(obj: Any) -> Any:
     return obj
 
 
+def checksum_path(path: Path) -> Path:
+    """The SHA-256 sidecar of a checkpoint: ``<path>.sha256``."""
+    return path.with_name(path.name + CHECKSUM_SUFFIX)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _expected_sha256(path: Path) -> str | None:
+    """The digest recorded in ``path``'s sidecar (``None``: no sidecar, an older checkpoint)."""
+    try:
+        text = checksum_path(path).read_bytes().decode(errors="replace")
+    except FileNotFoundError:
+        return None
+    return (text.split() or [""])[0]
+
+
+def _write_fsynced(path: Path, data: bytes) -> None:
+    with path.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:  # not supported by every file system
+        pass
+    finally:
+        os.close(fd)
+
+
+def _intact(path: Path) -> bool:
+    """Whether ``path`` exists and matches its sidecar (or has none: an older checkpoint)."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return False
+    expected = _expected_sha256(path)
+    return expected is None or expected == _sha256(data)
+
+
+def _rotate(path: Path) -> None:
+    """Rename an intact ``path`` and its sidecar to ``previous.pt`` beside it (a damaged one
+    is left to be overwritten: ``previous.pt`` then stays the last good checkpoint)."""
+    if not _intact(path):
+        return
+    previous = path.with_name(PREVIOUS)
+    digest = _expected_sha256(path)
+    if digest is None:
+        checksum_path(previous).unlink(missing_ok=True)
+    else:  # previous.pt mismatches its sidecar until the rename below; latest.pt verifies
+        sidecar = f"{digest}  {PREVIOUS}\n".encode()
+        replace_atomically(checksum_path(previous), lambda tmp: _write_fsynced(tmp, sidecar))
+    os.replace(path, previous)
+
+
 def save_checkpoint(
     path: Path,
     algo: Algorithm,
@@ -109,7 +184,8 @@ def save_checkpoint(
     metrics: list[dict[str, Any]],
     sampler: torch.Generator,
 ) -> Path:
-    """Write the training state after ``step`` gradient steps to ``path`` atomically."""
+    """Write the training state after ``step`` gradient steps to ``path`` (with its SHA-256
+    sidecar) atomically, keeping the checkpoint it replaces as ``previous.pt``."""
     state = {
         "format": FORMAT,
         "step": step,
@@ -119,27 +195,113 @@ def save_checkpoint(
         "rng": _to_cpu(rng_state(sampler)),
         "metrics": metrics,
     }
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    data = buffer.getvalue()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        torch.save(state, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    checkpoint_tmp, checksum_tmp = temporary_path(path), temporary_path(checksum_path(path))
+    try:
+        _write_fsynced(checkpoint_tmp, data)
+        _write_fsynced(checksum_tmp, f"{_sha256(data)}  {path.name}\n".encode())
+        _rotate(path)
+        os.replace(checkpoint_tmp, path)  # previous.pt verifies until the sidecar follows
+        os.replace(checksum_tmp, checksum_path(path))
+    finally:
+        checkpoint_tmp.unlink(missing_ok=True)
+        checksum_tmp.unlink(missing_ok=True)
+    _fsync_dir(path.parent)
     return path
 
 
+_UNVERIFIED: set[Path] = set()  # checkpoints without sidecar already reported
+
+
+def _fix(path: Path) -> str:
+    """What to do about a damaged checkpoint ``path``."""
+    if path.name == LATEST:
+        return f"use {PREVIOUS} beside it (training falls back to it by itself) or retrain"
+    return "retrain the run (or delete the file)"
+
+
+def _verified_bytes(path: Path) -> bytes:
+    """The bytes of ``path`` once they match its sidecar; a CheckpointError otherwise."""
+    for attempt in range(2):
+        try:
+            data = path.read_bytes()
+        except (FileNotFoundError, IsADirectoryError):
+            raise CheckpointError(
+                f"no checkpoint at {path}; pass a run's checkpoints/{LATEST} (written during "
+                "training)"
+            ) from None
+        except OSError as error:
+            raise CheckpointError(f"cannot read {path}: {error.strerror}") from None
+        expected = _expected_sha256(path)
+        if expected is None:
+            if path.resolve() not in _UNVERIFIED:
+                _UNVERIFIED.add(path.resolve())
+                print(f"warning: {path} has no {checksum_path(path).name} (written before "
+                      "checkpoint checksums): loaded unverified", file=sys.stderr)  # fmt: skip
+            return data
+        if expected == _sha256(data):
+            return data
+        if attempt == 0:  # a training run may be between renaming the file and its sidecar
+            time.sleep(0.2)
+    raise CheckpointError(
+        f"{path} is corrupted: its SHA-256 {_sha256(data)[:16]}... does not match "
+        f"{checksum_path(path).name} ({expected[:16]}...); {_fix(path)}"
+    )
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint safely (``weights_only=True``, tensors on the CPU)."""
+    """Read a checkpoint safely (``weights_only=True``, tensors on the CPU) after checking its
+    SHA-256; a missing, corrupted, unreadable or foreign file is a :class:`CheckpointError`."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"no checkpoint at {path}; pass a run's checkpoints/{LATEST} (written during training)"
-        )
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    data = _verified_bytes(path)
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated, empty, garbage, not weights-only: any parse error
+        reason = (str(error).strip().splitlines() or [""])[0][:120]
+        raise CheckpointError(
+            f"{path} is not a readable checkpoint ({type(error).__name__}: {reason}); {_fix(path)}"
+        ) from error
     if not isinstance(state, dict) or state.get("format") not in (FORMAT, V1_FORMAT):
-        raise ValueError(f"{path} is not a training checkpoint (expected format {FORMAT!r})")
+        raise CheckpointError(
+            f"{path} is not a training checkpoint (expected format {FORMAT!r}); pass a run's "
+            f"checkpoints/{LATEST}"
+        )
+    if missing := sorted(KEYS - state.keys()):
+        raise CheckpointError(f"{path} is incomplete (no {', '.join(missing)}); retrain it")
     return upgrade_state(state)
+
+
+def checkpoints_in(directory: Path) -> list[Path]:
+    """The checkpoints present in a run's ``checkpoints/`` directory, newest first."""
+    return [p for p in (directory / LATEST, directory / PREVIOUS) if p.exists()]
+
+
+def load_resumable(directory: Path) -> tuple[dict[str, Any], Path] | None:
+    """The newest checkpoint of ``directory`` that loads and verifies, and its path: ``latest.pt``,
+    else ``previous.pt`` with a warning naming the bad or missing ``latest.pt``; ``None`` when
+    there is no checkpoint; a CheckpointError when none of them loads."""
+    found, errors = checkpoints_in(directory), []
+    for path in found:
+        try:
+            state = load_checkpoint(path)
+        except CheckpointError as error:
+            print(f"warning: {error}", file=sys.stderr, flush=True)
+            errors.append(str(error))
+            continue
+        if path.name != LATEST:
+            bad = "damaged" if errors else "missing (an interrupted checkpoint write)"
+            print(f"warning: resuming from {path} (step {state['step']}), not from "
+                  f"{directory / LATEST}: {bad}", file=sys.stderr, flush=True)  # fmt: skip
+        return state, path
+    if errors:
+        raise CheckpointError(
+            f"no usable checkpoint in {directory} ({'; '.join(errors)}); delete {directory} "
+            "to retrain from step 0"
+        )
+    return None
 
 
 def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from hydra.core.config_store import ConfigStore
@@ -19,6 +19,8 @@ from omegaconf import MISSING, OmegaConf
 
 import disa_iql.config  # noqa: F401  (registers the algo / penalty schemas)
 from disa_iql.errors import ConfigError
+from disa_iql.runinfo import check_name
+from disa_iql.validation import AT_LEAST_ONE, POSITIVE, Bound, check_finite, check_node
 
 
 class WandbMode(Enum):
@@ -55,6 +57,12 @@ class LoggerConfig:
 @dataclass
 class ExperimentConfig:
     """Schedule of a run; intervals are in gradient steps, goal counts in episodes."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        key: AT_LEAST_ONE
+        for key in ("steps", "batch_size", "log_interval", "eval_interval", "eval_goals",
+                    "final_eval_goals", "eval_max_steps", "checkpoint_interval")
+    } | {"learning_rate": POSITIVE}  # fmt: skip
 
     name: str = "default"
     steps: int = 60_000
@@ -103,6 +111,8 @@ class PreprocessConfig:
 class CountsConfig:
     """Visitation counter of the count-based penalties (see :mod:`disa_iql.counts`)."""
 
+    BOUNDS: ClassVar[dict[str, Bound]] = {"num_tables": AT_LEAST_ONE, "target_median": POSITIVE}
+
     num_tables: int = 5
     target_median: float = 20.0
     seed: int = 0
@@ -134,13 +144,18 @@ def run_name(algo: str, penalty: str) -> str:
     return f"{algo}_{penalty}" if algo == "disa_iql" else algo
 
 
+def dir_name(key: str, value: str) -> str:
+    """Resolver ``${dir_name:task.name,${task.name}}`` of the run and sweep paths: ``value``
+    if it is a valid directory name (:func:`~disa_iql.runinfo.check_name`), so Hydra never
+    creates a directory outside ``runs/`` or ``multirun/``."""
+    return check_name(key, value)
+
+
 def apply_experiment_learning_rate(cfg: Any) -> None:
     """Set every ``algo.lr_*`` to ``experiment.learning_rate`` when that is given (in place)."""
     rate = cfg.experiment.learning_rate
     if rate is None:
         return
-    if rate <= 0:
-        raise ConfigError(f"experiment.learning_rate must be positive, got {rate}")
     for key in [k for k in cfg.algo if str(k).startswith("lr_")]:
         cfg.algo[key] = rate
 
@@ -158,13 +173,20 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+#: the config nodes whose schemas declare value ranges (``BOUNDS``)
+CHECKED_NODES = ("experiment", "algo", "penalty", "counts")
+#: names that become directories of run and sweep paths
+NAME_KEYS = ("task.name", "experiment.name", "algo.name", "penalty.name")
+
+
 def validate(cfg: Any, dataset_root: Path) -> None:
-    """Checks that need no data: positive schedule, known device, existing dataset."""
-    exp = cfg.experiment
-    for key in ("steps", "batch_size", "log_interval", "eval_interval", "eval_goals",
-                "final_eval_goals", "eval_max_steps", "checkpoint_interval"):  # fmt: skip
-        if exp[key] <= 0:
-            raise ConfigError(f"experiment.{key} must be positive, got {exp[key]}")
+    """Checks that need no data, before any work: every number finite, every value in its
+    schema's range, known device, existing dataset."""
+    check_finite(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+    for key in NAME_KEYS:
+        check_name(key, OmegaConf.select(cfg, key))
+    for key in CHECKED_NODES:
+        check_node(key, cfg[key])
     resolve_device(cfg.device)
     if cfg.threads <= 0:
         raise ConfigError(f"threads must be positive, got {cfg.threads}")
@@ -175,8 +197,10 @@ def validate(cfg: Any, dataset_root: Path) -> None:
         )
 
 
-def check_dataset_matches(task: Any, metadata: dict) -> None:
-    """The dataset's env settings must match the task's (``goal_region``, ``action_mode``)."""
+def check_dataset_matches(cfg: Any, metadata: dict) -> None:
+    """The dataset must fit the run: the task's env settings (``goal_region``,
+    ``action_mode``) equal the dataset's, and a batch is no larger than the dataset."""
+    task = cfg.task
     for key in ("goal_region", "action_mode"):
         if metadata["env"][key] != task[key]:
             raise ConfigError(
@@ -184,6 +208,12 @@ def check_dataset_matches(task: Any, metadata: dict) -> None:
                 f"has {metadata['env'][key]!r}; set task.{key}={metadata['env'][key]} or "
                 "pick the matching dataset"
             )
+    size, batch = int(metadata["n_transitions"]), cfg.experiment.batch_size
+    if batch > size:
+        raise ConfigError(
+            f"experiment.batch_size={batch} is larger than dataset {task.dataset!r} "
+            f"({size} transitions); set experiment.batch_size<={size} or use a bigger dataset"
+        )
 
 
 def register_train_configs() -> None:
@@ -193,8 +223,9 @@ def register_train_configs() -> None:
     cs.store(group="task", name="task_schema", node=TaskConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)
     cs.store(group="experiment", name="experiment_schema", node=ExperimentConfig)
-    if not OmegaConf.has_resolver("run_name"):
-        OmegaConf.register_new_resolver("run_name", run_name)
+    for name, resolver in (("run_name", run_name), ("dir_name", dir_name)):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, resolver)
 
 
 register_train_configs()
