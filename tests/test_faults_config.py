@@ -93,3 +93,29 @@ def test_cli_prints_one_line_not_a_traceback(tiny_dataset, tmp_path):
     proc = train_cli(tiny_overrides(tiny_dataset, "algo.expectile=1.5"), tmp_path)
     output = proc.communicate(timeout=120)[0]
     assert proc.returncode != 0 and "Traceback" in output  # HYDRA_FULL_ERROR=1: the trace
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["/etc/passwd"], "/etc/passwd"),
+        (["/nonexistent/latest.pt"], "/nonexistent/latest.pt"),
+    ],
+)
+def test_evaluate_cli_bad_checkpoint_is_one_line(args, message, capsys):
+    from disa_iql.evaluate import main as evaluate_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        evaluate_main([*args, "--device", "cpu"])
+    lines = capsys.readouterr().err.splitlines()  # (an unverified-load warning, then) one error
+    assert exit_info.value.code == 2 and lines[-1].startswith("error: ") and message in lines[-1]
+    assert not any("Traceback" in line for line in lines) and len(lines) <= 2
+
+
+@pytest.mark.parametrize("flag", ["--goals", "--max-steps"])
+def test_evaluate_cli_refuses_non_positive_counts(flag, capsys):
+    from disa_iql.evaluate import main as evaluate_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        evaluate_main(["x.pt", flag, "0"])
+    assert exit_info.value.code == 2 and "must be an integer >= 1, got 0" in capsys.readouterr().err
