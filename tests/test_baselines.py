@@ -40,6 +40,17 @@ def test_variant_slugs_are_unique_and_defaults_share_the_grid_dir(tmp_path):
     )
 
 
+def test_each_variant_differs_from_its_reference_row_by_one_factor():
+    for variants in baselines.VARIANTS.values():
+        by_label = {v.label: v for v in variants}
+        for v in variants[1:]:
+            ref = by_label[v.compare_to]
+            assert variants.index(ref) < variants.index(v)
+            extra = set(v.overrides) - set(ref.overrides)
+            assert set(ref.overrides) <= set(v.overrides) and len(extra) in (1, 2), v.label
+            assert len(extra) == 1 or v.label == "reward authors, time limit terminal"
+
+
 def test_bootstrap_diff_by_hand():
     d = bootstrap_diff(np.array([0.5]), np.array([0.2]))
     assert (d.mean, d.low, d.high) == pytest.approx((0.3, 0.3, 0.3))

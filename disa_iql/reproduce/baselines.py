@@ -37,6 +37,7 @@ class Variant:
     label: str
     overrides: tuple[str, ...] = ()
     tasks: tuple[str, ...] | None = None  # ``None``: every task of the profile
+    compare_to: str = "defaults"  # label of the row it differs from by one factor
 
     def run_tasks(self, tasks: list[str]) -> list[str]:
         """The profile's ``tasks`` this variant runs on."""
@@ -67,7 +68,8 @@ VARIANTS: dict[str, list[Variant]] = {
         Variant("head tanh_normal", ("algo.policy_head=tanh_normal",)),
         Variant("head gaussian_tanh_mean", ("algo.policy_head=gaussian_tanh_mean",)),
         Variant("observation standardize", _STD),
-        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal")),
+        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal"),
+                compare_to="observation standardize"),
     ],
     "iql": [
         DEFAULTS,
@@ -80,9 +82,12 @@ VARIANTS: dict[str, list[Variant]] = {
         Variant("time limit terminal", ("preprocess.time_limit=terminal",), _OOD_ONLY),
         Variant("reward raw", ("preprocess.reward=raw",), _OOD_ONLY),
         Variant("observation standardize", _STD),
-        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal")),
-        Variant("standardize, reward minmax", (*_STD, "preprocess.reward=minmax")),
-        Variant("standardize, reward authors", (*_STD, "preprocess.reward=authors"), _OOD_ONLY),
+        Variant("standardize, head tanh_normal", (*_STD, "algo.policy_head=tanh_normal"),
+                compare_to="observation standardize"),
+        Variant("standardize, reward minmax", (*_STD, "preprocess.reward=minmax"),
+                compare_to="observation standardize"),
+        Variant("standardize, reward authors", (*_STD, "preprocess.reward=authors"), _OOD_ONLY,
+                compare_to="observation standardize"),
     ],
 }  # fmt: skip
 
@@ -175,11 +180,13 @@ def variant_table(rows: list[VariantRuns], samples: int) -> list[str]:
 
 
 def reading(rows: list[VariantRuns], samples: int) -> list[str]:
-    """Each variant's change of success against the defaults, with the 95% CI of the
-    difference, per task and on the OOD unseen half; generated from the numbers."""
-    default = rows[0]
+    """Each variant's change of success against the row it differs from by one factor
+    (``Variant.compare_to``, the defaults unless stated), with the 95% CI of the difference,
+    per task and on the OOD unseen half; generated from the numbers."""
+    by_label = {vr.variant.label: vr for vr in rows}
     out = []
     for vr in rows[1:]:
+        default = by_label[vr.variant.compare_to]
         parts = []
         for label, task, key in (("in_dist", "in_dist", "success_rate"),
                                  ("ood", "ood", "success_rate"),
@@ -196,7 +203,8 @@ def reading(rows: list[VariantRuns], samples: int) -> list[str]:
             parts.append(f"{label} {d.mean:+.1f} points [{d.low:+.1f}, {d.high:+.1f}] "
                          f"({verdict})")  # fmt: skip
         if parts:
-            out.append(f"`{vr.variant.label}` vs defaults: " + "; ".join(parts) + ".")
+            out.append(f"`{vr.variant.label}` vs {vr.variant.compare_to}: "
+                       + "; ".join(parts) + ".")  # fmt: skip
     return out
 
 
@@ -235,7 +243,9 @@ def write_baselines(out: Path, header: list[str], found: list[VariantRuns], samp
     out.mkdir(parents=True, exist_ok=True)
     lines = [
         *header, "## Variants", "",
-        "Each row is the defaults (first row) with the listed change. ESS: effective sample "
+        "Each row is the defaults (first row) with the listed change; a `standardize, ...` row "
+        "changes one more factor of the `observation standardize` row, and its reading "
+        "compares the two. ESS: effective sample "
         "size of the IQL actor's advantage "
         "weights as a fraction of the batch; clipped: fraction of weights at 100; V(s): mean "
         "state value (training units); means over the last quarter of training.", "",
