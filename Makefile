@@ -80,3 +80,20 @@ $(CROSSCHECK_VENV)/.installed:  # a separate venv: d3rlpy is never a dependency 
 
 crosscheck: $(STAMP) $(CROSSCHECK_VENV)/.installed  ## d3rlpy BC/IQL (CQL: ARGS=--cql-seeds 0) vs ours -> results/CROSSCHECK.md
 	$(PY) benchmarks/crosscheck_d3rlpy.py $(ARGS)
+
+.PHONY: test-ray test-minari
+RAY_VENV := .venv-ray
+# a separate venv: the ray extra pins cloudpickle 2.2.1 and joblib < 1.6 (see pyproject.toml)
+$(RAY_VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(RAY_VENV)
+	$(RAY_VENV)/bin/pip install --quiet --upgrade pip
+	$(RAY_VENV)/bin/pip install --quiet torch==2.13.0
+	$(RAY_VENV)/bin/pip install --quiet -e ".[dev,ray]"
+	$(RAY_VENV)/bin/pip check
+	touch $@
+
+test-ray: $(RAY_VENV)/.installed  ## Ray launcher: a 2-job ray_local smoke multirun, in .venv-ray/
+	$(RAY_VENV)/bin/python -m pytest -q tests/test_ray_launcher.py tests/test_train_cli.py -k ray
+
+test-minari: $(STAMP)  ## Minari export / import: round trip, minari and TorchRL readers
+	$(PY) -m pytest -q tests/test_minari.py

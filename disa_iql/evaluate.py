@@ -98,7 +98,8 @@ def plot_trajectories(
     path: str | Path, ep: EpisodeBatch, n_plot: int = 24, title: str = ""
 ) -> Path:
     """Figure of ``n_plot`` episodes spread over the goal set: body, COM path and goal with its
-    0.03 m success circle (green: reached, red: missed)."""
+    0.03 m success circle, in one colour per episode (solid and filled: reached; dashed and
+    hollow: missed)."""
     index = np.linspace(0, len(ep.goals) - 1, min(n_plot, len(ep.goals))).round().astype(int)
     return save_rollouts_png(
         path,

@@ -1,4 +1,5 @@
-"""CLI: ``python -m disa_iql.data generate [HYDRA OVERRIDES]`` or ``... info PATH``."""
+"""CLI: ``python -m disa_iql.data generate [HYDRA OVERRIDES]``, ``... info PATH``,
+``... export-minari PATH --id ID`` or ``... import-minari ID --out DIR``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ USAGE = """usage:
       e.g. dataset=ood behavior_source=scripted dataset.n_episodes=500 out_dir=data
            --multirun dataset=in_dist,ood               both datasets
   python -m disa_iql.data info PATH [--png FILE]         validate and summarise a dataset
+  python -m disa_iql.data export-minari PATH --id ID [--root DIR]
+                                                         write a Minari dataset (.[minari])
+  python -m disa_iql.data import-minari ID --out DIR [--root DIR] [--overwrite]
+                                                         Minari dataset -> our format
 An expected error prints one line `error: ...` (exit status 2); --debug shows the traceback."""
 
 
@@ -28,6 +33,10 @@ def main(argv: list[str] | None = None) -> None:
         from disa_iql.data.info import main as info
 
         info(argv[1:])
+    elif command in ("export-minari", "import-minari"):
+        from disa_iql.data.minari_io import main as minari_main
+
+        minari_main(command, argv[1:])
     else:
         print(USAGE, file=sys.stderr)
         raise SystemExit(0 if command in ("-h", "--help") else 2)

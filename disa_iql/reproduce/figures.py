@@ -16,7 +16,7 @@ from disa_iql.reproduce.collect import CellRuns, load_trajectories  # noqa: E402
 from disa_iql.reproduce.paper import ALGO_LABELS  # noqa: E402
 from disa_iql.reproduce.stats import Estimate  # noqa: E402
 from envs.goals import GOAL_REGIONS  # noqa: E402
-from envs.render import draw_rollout  # noqa: E402
+from envs.render import draw_rollout, outcome_legend  # noqa: E402
 
 #: training-data goal region of each task (DESIGN.md 3)
 TASK_REGIONS = {"in_dist": "full", "ood": "left"}
@@ -85,7 +85,8 @@ def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path
 
 def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes: int) -> Path:
     """Rows: tasks; columns: algorithms. Each panel: ``n_episodes`` final-evaluation episodes of
-    the algorithm's first seed, the same goals in every panel (green: reached, red: missed)."""
+    the algorithm's first seed, the same goals in every panel; goal and path share a colour
+    (solid path and filled circle: reached; dashed and hollow: missed)."""
     tasks = list(by_task)
     n_cols = max(len(v) for v in by_task.values())
     fig, axes = plt.subplots(len(tasks), n_cols, figsize=(3.4 * n_cols, 3.5 * len(tasks)),
@@ -108,6 +109,7 @@ def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes
                          f"{len(ep['goals'])} goals")  # fmt: skip
             ax.title.set_fontsize(9)
             ax.grid(alpha=0.3)
+    outcome_legend(axes[-1, 0], fontsize=8)
     return _save(fig, path)
 
 

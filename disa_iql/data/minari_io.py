@@ -1,0 +1,446 @@
+"""Minari export / import of offline datasets (``pip install -e ".[minari]"``).
+
+``python -m disa_iql.data export-minari DATASET --id soft-snake/ood-v0 [--root DIR]`` and
+``python -m disa_iql.data import-minari ID --out DIR [--root DIR] [--overwrite]``. ``--root``
+is a Minari datasets root (default ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``).
+
+Our rows are transitions (``observation``, ``action``, ``next/...``), episodes contiguous and
+delimited by ``next/done``; a Minari episode of T steps holds ``observations`` [T + 1, obs],
+``actions`` [T, act], ``rewards`` / ``terminations`` / ``truncations`` [T] and ``infos``
+[T + 1] (entry t describes ``observations[t]``, entry 0 is the reset's). The export keeps
+``goal`` (m) and ``success`` in ``infos`` and our metadata (normalisation statistics, the
+behaviour checkpoint's SHA-256, ...) under the Minari metadata key ``disa_iql``, so importing
+an export gives back the same arrays bit for bit. A dataset of SoftSnake-v0 made elsewhere
+may lack those infos: goals then come from the first observation (dx, dy = goal - COM, the COM
+starts at the origin), success from ``terminations``, and an episode that ends with neither
+flag counts as truncated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import os
+import shutil
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from disa_iql.data.info import episode_summary
+from disa_iql.data.layout import FIELDS, FLOAT_DTYPE, DatasetExistsError, key_name
+from disa_iql.data.normalize import NormStats
+from disa_iql.data.storage import OfflineDataset, open_dataset
+from disa_iql.data.validate import check_contents, check_normalization
+from disa_iql.data.writer import DatasetWriter
+from disa_iql.errors import ConfigError, DatasetError, UserError, reported_errors
+from disa_iql.runinfo import code_version
+from envs.gym_wrapper import GYM_ID, SoftSnakeGymEnv
+from envs.soft_snake import ACTION_DIMS, OBS_DIMS, SoftSnakeEnv
+
+#: Minari metadata entry holding our ``metadata.json`` (less the per-file array records)
+METADATA_KEY = "disa_iql"
+#: the env settings of ``metadata.json["env"]`` that are SoftSnake-v0 keyword arguments
+ENV_KEYS = ("action_mode", "goal_region", "radius_range", "max_steps")
+#: SoftSnakeEnv's defaults, for datasets whose env spec does not set them
+ENV_DEFAULTS: dict[str, Any] = {"goal_region": "full", "radius_range": [0.3, 0.8], "max_steps": 150}
+INSTALL = 'pip install -e ".[minari]"'
+
+
+def _minari() -> Any:
+    """The ``minari`` module, or a ``UserError`` saying how to install it."""
+    try:
+        import minari
+    except ImportError as err:
+        raise UserError(f"Minari is not installed ({err}); {INSTALL}") from None
+    return minari
+
+
+@contextlib.contextmanager
+def minari_root(root: str | Path | None) -> Iterator[Path]:
+    """Point Minari at the datasets root ``root`` inside the block (``None``: its default);
+    yields the root in use."""
+    from minari.storage import get_dataset_path
+
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    if root is not None:
+        os.environ["MINARI_DATASETS_PATH"] = str(Path(root).absolute())
+    try:
+        yield get_dataset_path()
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+
+
+def _check_id(dataset_id: str) -> None:
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(dataset_id)
+    except ValueError:
+        raise ConfigError(
+            f"Minari dataset id {dataset_id!r} is malformed: use (namespace/)name-v<version>, "
+            "e.g. soft-snake/ood-v0"
+        ) from None
+
+
+def gym_env(env: dict) -> SoftSnakeGymEnv:
+    """SoftSnake-v0 made from ``metadata.json["env"]``, with its ``EnvSpec`` (kwargs) set."""
+    kwargs = {k: env[k] for k in ENV_KEYS if k in env}
+    kwargs["radius_range"] = list(kwargs.get("radius_range", ENV_DEFAULTS["radius_range"]))
+    made = SoftSnakeGymEnv(**{**kwargs, "radius_range": tuple(kwargs["radius_range"])})
+    made.spec = dataclasses.replace(gym.spec(GYM_ID), kwargs=kwargs)
+    return made
+
+
+def _episode_buffers(data: TensorDict) -> Iterator[Any]:
+    """One Minari ``EpisodeBuffer`` per episode of ``data`` [N] (rows of whole episodes)."""
+    from minari.data_collector import EpisodeBuffer
+
+    a = {key_name(f.key): data.get(f.key).numpy() for f in FIELDS}
+    ends = (np.flatnonzero(a["next/done"][:, 0]) + 1).tolist()
+    for index, (start, end) in enumerate(zip([0, *ends[:-1]], ends, strict=True)):
+        rows = {name: array[start:end] for name, array in a.items()}
+        goal, success = rows["goal"], rows["next/success"][:, 0]
+        yield EpisodeBuffer(
+            id=index,
+            options={"goal": goal[0].tolist()},
+            observations=np.concatenate([rows["observation"], rows["next/observation"][-1:]]),
+            actions=rows["action"],
+            rewards=rows["next/reward"][:, 0],
+            terminations=rows["next/terminated"][:, 0],
+            truncations=rows["next/truncated"][:, 0],
+            infos={
+                "goal": np.concatenate([goal, goal[-1:]]),
+                "success": np.concatenate([[False], success]),
+            },
+        )
+
+
+def export_minari(
+    dataset: str | Path | OfflineDataset, dataset_id: str, root: str | Path | None = None
+) -> Path:
+    """Write ``dataset`` (a path or an open dataset) as the Minari dataset ``dataset_id`` under
+    the Minari root ``root``; returns its directory. ``DatasetExistsError`` if the id is taken."""
+    minari = _minari()
+    _check_id(dataset_id)
+    ds = dataset if isinstance(dataset, OfflineDataset) else open_dataset(dataset)
+    meta = ds.metadata
+    env = gym_env(meta["env"])
+    behavior = meta.get("behavior") or {}
+    ours = {k: v for k, v in meta.items() if k not in ("arrays", "complete")}
+    ours["exported"] = {"from": str(ds.path), "code_version": code_version()}
+    description = (
+        f"DiSA-IQL zoo dataset {meta.get('name')!r}: {meta['n_episodes']} episodes, "
+        f"{meta['n_transitions']} steps of {GYM_ID} {env.spec.kwargs}; behaviour policy "
+        f"{behavior.get('kind')} (checkpoint sha256 {behavior.get('sha256')})"
+    )
+    eval_spec = dataclasses.replace(env.spec, kwargs={**env.spec.kwargs, "goal_region": "full"})
+    with minari_root(root):
+        from minari.storage import get_dataset_path
+
+        path = get_dataset_path(dataset_id)
+        if path.exists():
+            raise DatasetExistsError(
+                f"{path}: a Minari dataset {dataset_id!r} already exists; delete it (minari "
+                "delete ID) or export under another id or version (e.g. -v1)"
+            )
+        try:
+            with warnings.catch_warnings():  # author_email, code_permalink: none to give
+                warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+                created = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    _episode_buffers(ds.data),
+                    env=env,
+                    eval_env=eval_spec,
+                    algorithm_name=f"behaviour policy: {behavior.get('kind')}",
+                    author="disa-iql-zoo",
+                    description=description,
+                    data_format="hdf5",
+                )
+            created.storage.update_metadata({METADATA_KEY: ours})
+        except BaseException:
+            shutil.rmtree(path, ignore_errors=True)
+            raise
+    return path
+
+
+def _load(dataset_id: str) -> Any:
+    """``minari.load_dataset(dataset_id)`` from the current root, or a ``DatasetError``."""
+    minari = _minari()
+    from minari.storage import get_dataset_path
+
+    try:
+        return minari.load_dataset(dataset_id)
+    except FileNotFoundError:
+        raise DatasetError(
+            f"no Minari dataset {dataset_id!r} under {get_dataset_path()} (pass --root DIR or "
+            "set MINARI_DATASETS_PATH; `minari list local` lists what is there)"
+        ) from None
+
+
+def _action_mode(dataset_id: str, mds: Any, ours: dict | None) -> str:
+    """The action mode recorded in ``ours`` or the env spec, else the one of the action size."""
+    spec_kwargs = mds.env_spec.kwargs if mds.env_spec is not None else {}
+    mode = (ours or {}).get("env", {}).get("action_mode") or spec_kwargs.get("action_mode")
+    if mode is not None:
+        if mode not in ACTION_DIMS:
+            raise DatasetError(f"Minari dataset {dataset_id!r}: unknown action_mode {mode!r}")
+        return mode
+    shape = getattr(mds.action_space, "shape", None)
+    for name, dim in ACTION_DIMS.items():
+        if shape == (dim,):
+            return name
+    options = ", ".join(f"({d},) for action_mode {m!r}" for m, d in ACTION_DIMS.items())
+    raise DatasetError(
+        f"Minari dataset {dataset_id!r}: action space has shape {shape}, expected {options}"
+    )
+
+
+def check_spaces(dataset_id: str, observation_space: Any, action_space: Any, mode: str) -> None:
+    """Both spaces are float Boxes of SoftSnake-v0's shapes for ``mode``, else ``DatasetError``
+    naming the expected and found shapes."""
+    expected = {"observation": (OBS_DIMS[mode],), "action": (ACTION_DIMS[mode],)}
+    found = {"observation": observation_space, "action": action_space}
+    for name, space in found.items():
+        if not isinstance(space, gym.spaces.Box) or space.shape != expected[name]:
+            what = f"shape {space.shape}" if isinstance(space, gym.spaces.Box) else f"{space}"
+            raise DatasetError(
+                f"Minari dataset {dataset_id!r}: {name} space has {what}, expected a Box of shape "
+                f"{expected[name]} ({GYM_ID}, action_mode {mode!r})"
+            )
+
+
+def _episode_rows(dataset_id: str, episode: Any, index: int, mode: str) -> TensorDict:
+    """Our rows (layout keys) of one Minari ``EpisodeData``, TensorDict [T]."""
+    t = len(episode.rewards)
+    where = f"Minari dataset {dataset_id!r}, episode {episode.id}"
+    if t == 0:
+        raise DatasetError(f"{where}: has no step")
+    infos = episode.infos or {}
+    obs = np.asarray(episode.observations)
+    arrays = {
+        "observations": (obs, (t + 1, OBS_DIMS[mode])),
+        "actions": (np.asarray(episode.actions), (t, ACTION_DIMS[mode])),
+        "rewards": (np.asarray(episode.rewards), (t,)),
+        "terminations": (np.asarray(episode.terminations, dtype=bool), (t,)),
+        "truncations": (np.asarray(episode.truncations, dtype=bool).copy(), (t,)),
+        "infos/goal": (np.asarray(infos.get("goal", np.zeros((t + 1, 2)))), (t + 1, 2)),
+        "infos/success": (np.asarray(infos.get("success", np.zeros(t + 1)), bool), (t + 1,)),
+    }
+    for name, (array, shape) in arrays.items():
+        if array.shape != shape:
+            raise DatasetError(f"{where}: {name} of shape {array.shape}, expected {shape}")
+    act, terminated, truncated = (arrays[k][0] for k in ("actions", "terminations", "truncations"))
+    early = np.flatnonzero((terminated | truncated)[:-1])
+    if len(early):
+        raise DatasetError(f"{where}: ends at step {early[0]} before its last step {t - 1}")
+    truncated[-1] |= ~terminated[-1]  # an episode cut short without a flag: a time limit
+    goal = arrays["infos/goal"][0][:t] if "goal" in infos else np.repeat(obs[:1, :2], t, 0)
+    success = arrays["infos/success"][0][1:] if "success" in infos else terminated
+
+    def column(x: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x)).to(dtype).reshape(t, -1)
+
+    flag = torch.bool
+    return TensorDict(
+        {
+            "observation": column(obs[:-1], FLOAT_DTYPE),
+            "action": column(act, FLOAT_DTYPE),
+            "goal": column(goal, FLOAT_DTYPE),
+            "episode": torch.full((t,), index, dtype=torch.int64),
+            "step": torch.arange(t, dtype=torch.int64),
+            "next": {
+                "observation": column(obs[1:], FLOAT_DTYPE),
+                "reward": column(episode.rewards, FLOAT_DTYPE),
+                "done": column(terminated | truncated, flag),
+                "terminated": column(terminated, flag),
+                "truncated": column(truncated, flag),
+                "success": column(success, flag),
+            },
+        },
+        batch_size=[t],
+    )
+
+
+def _import_metadata(dataset_id: str, mds: Any, ours: dict | None, mode: str) -> dict:
+    """``metadata.json`` entries of an import (before statistics): ours if the export kept
+    them, else built from the Minari metadata and env spec."""
+    source = {"dataset_id": dataset_id, "imported": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    if ours is not None:
+        drop = ("format", "format_version", "n_transitions", "arrays", "complete", "exported")
+        return {**{k: v for k, v in ours.items() if k not in drop}, "minari": source}
+    spec = mds.env_spec
+    kwargs = spec.kwargs if spec is not None else {}
+    env = {**ENV_DEFAULTS, **{k: kwargs[k] for k in ENV_KEYS if k in kwargs}, "action_mode": mode}
+    if "max_steps" not in kwargs and spec is not None and spec.max_episode_steps:
+        env["max_steps"] = spec.max_episode_steps
+    env["radius_range"] = list(env["radius_range"])
+    meta = mds.storage.metadata
+    return {
+        "created": source["imported"],
+        "code_version": code_version(),
+        "env": env,
+        "behavior": {
+            "kind": "minari",
+            "algorithm_name": meta.get("algorithm_name"),
+            "path": None,
+            "sha256": None,
+        },  # fmt: skip
+        "noise": {"std": None, "epsilon": None},
+        "seed": None,
+        "minari": source,
+    }
+
+
+def import_minari(
+    dataset_id: str,
+    out: str | Path,
+    root: str | Path | None = None,
+    overwrite: bool = False,
+    chunk_transitions: int = 1 << 18,
+) -> OfflineDataset:
+    """Convert the Minari dataset ``dataset_id`` (under the root ``root``) into our format at
+    ``out`` (written by ``DatasetWriter``, checked before it is published); returns it open."""
+    _minari()
+    with minari_root(root):
+        mds = _load(dataset_id)
+        ours = mds.storage.metadata.get(METADATA_KEY)
+        mode = _action_mode(dataset_id, mds, ours)
+        check_spaces(dataset_id, mds.observation_space, mds.action_space, mode)
+        metadata = _import_metadata(dataset_id, mds, ours, mode)
+        with DatasetWriter(out, overwrite=overwrite) as writer:
+            rows: list[TensorDict] = []
+            n_episodes = 0
+            for n_episodes, episode in enumerate(mds.iterate_episodes(), start=1):
+                rows.append(_episode_rows(dataset_id, episode, n_episodes - 1, mode))
+                if sum(len(r) for r in rows) >= chunk_transitions:
+                    writer.write(torch.cat(rows))
+                    rows = []
+            if rows:
+                writer.write(torch.cat(rows))
+            if n_episodes == 0:
+                raise DatasetError(f"Minari dataset {dataset_id!r} holds no episode")
+            data = writer.consolidate()
+            if ours is None:
+                space = SoftSnakeEnv(1, action_mode=mode).action_spec.space
+                stats = NormStats.compute(
+                    data.get("observation"), data.get(("next", "reward")),
+                    space.low[0].float(), space.high[0].float(),
+                )  # fmt: skip
+                metadata["normalization"] = stats.to_dict()
+            metadata |= {
+                "name": writer.path.name,
+                "n_episodes": n_episodes,
+                "obs_dim": OBS_DIMS[mode],
+                "act_dim": ACTION_DIMS[mode],
+                "summary": episode_summary(data),
+            }
+            _check_before_publish(dataset_id, writer.path, data, metadata)
+            del data
+            writer.publish(metadata)
+    return open_dataset(out)
+
+
+def _check_before_publish(dataset_id: str, path: Path, data: TensorDict, metadata: dict) -> None:
+    """The checks ``open_dataset`` runs on the contents, so a bad import is never published."""
+    arrays = {key_name(f.key): {"file": f"{key_name(f.key)}.memmap"} for f in FIELDS}
+    try:
+        check_normalization(path / "metadata.json", {**metadata, "arrays": arrays})
+        check_contents(path, data, {**metadata, "arrays": arrays})
+    except DatasetError as err:
+        raise DatasetError(
+            f"Minari dataset {dataset_id!r} does not convert to a valid dataset: {err}"
+        ) from None
+
+
+def minari_summary(dataset_id: str, root: str | Path | None = None) -> dict:
+    """Summary of the Minari dataset ``dataset_id`` as ``minari.load_dataset`` reads it back:
+    episodes, steps, spaces, env spec, success rate (an episode ending ``terminated``), episode
+    lengths, returns and our metadata entry's normalisation / behaviour hash if present."""
+    with minari_root(root) as base:
+        mds = _load(dataset_id)
+        lengths, returns, success = [], [], []
+        for episode in mds.iterate_episodes():
+            lengths.append(len(episode.rewards))
+            returns.append(float(np.sum(episode.rewards, dtype=np.float64)))
+            success.append(bool(episode.terminations[-1]))
+        ours = mds.storage.metadata.get(METADATA_KEY) or {}
+        spec = mds.env_spec
+        return {
+            "dataset_id": dataset_id,
+            "path": str(base / dataset_id),
+            "total_episodes": mds.total_episodes,
+            "total_steps": mds.total_steps,
+            "observation_space": str(mds.observation_space),
+            "action_space": str(mds.action_space),
+            "env_spec": None if spec is None else f"{spec.id} {spec.kwargs}",
+            "success_rate": float(np.mean(success)) if success else None,
+            "mean_episode_length": float(np.mean(lengths)) if lengths else None,
+            "max_episode_length": max(lengths, default=None),
+            "return_mean": float(np.mean(returns)) if returns else None,
+            "normalization": ours.get("normalization"),
+            "behavior_sha256": (ours.get("behavior") or {}).get("sha256"),
+        }
+
+
+def format_minari_summary(s: dict) -> str:
+    """Human-readable lines of ``minari_summary``."""
+    lines = [
+        f"Minari dataset {s['dataset_id']!r} at {s['path']} (read back by minari.load_dataset)",
+        f"  env spec        {s['env_spec']}",
+        f"  observations    {s['observation_space']}",
+        f"  actions         {s['action_space']}",
+        f"  episodes        {s['total_episodes']}",
+        f"  steps           {s['total_steps']}",
+    ]
+    if s["success_rate"] is not None:
+        lines += [
+            f"  success rate    {s['success_rate']:.3f}",
+            f"  episode length  mean {s['mean_episode_length']:.1f}, max {s['max_episode_length']}",
+            f"  return          mean {s['return_mean']:.2f}",
+        ]
+    norm = s["normalization"]
+    if norm is not None:
+        lines.append(
+            f"  normalisation   reward [{norm['reward_min']:.3f}, {norm['reward_max']:.3f}], "
+            f"obs mean/std of {len(norm['obs_mean'])} dims (Minari metadata {METADATA_KEY!r})"
+        )
+    lines.append(f"  behaviour hash  {s['behavior_sha256']}")
+    return "\n".join(lines)
+
+
+def main(command: str, argv: list[str]) -> None:
+    """``export-minari DATASET --id ID [--root DIR]`` or ``import-minari ID --out DIR [--root
+    DIR] [--overwrite]``; an expected error prints ``error: ...`` and exits with status 2."""
+    prog = f"python -m disa_iql.data {command}"
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    root_help = "Minari datasets root (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)"
+    if command == "export-minari":
+        parser.add_argument("dataset", type=Path, help="our dataset directory (e.g. data/ood)")
+        parser.add_argument("--id", required=True, help="Minari id, e.g. soft-snake/ood-v0")
+    else:
+        parser.add_argument("id", help="Minari dataset id, e.g. soft-snake/ood-v0")
+        parser.add_argument("--out", type=Path, required=True, help="our dataset directory")
+        parser.add_argument("--overwrite", action="store_true", help="replace our dataset there")
+    parser.add_argument("--root", type=Path, help=root_help)
+    parser.add_argument("--debug", action="store_true", help="full tracebacks of errors")
+    args = parser.parse_args(argv)
+    with reported_errors(debug=args.debug):
+        if command == "export-minari":
+            path = export_minari(args.dataset, args.id, args.root)
+            print(f"exported {args.dataset} -> {path}")
+            print(format_minari_summary(minari_summary(args.id, args.root)))
+        else:
+            ds = import_minari(args.id, args.out, args.root, overwrite=args.overwrite)
+            print(f"imported Minari dataset {args.id!r} -> {ds.path}: {ds.n_episodes} episodes, "
+                  f"{len(ds)} transitions (train on it: task.dataset={ds.path})")  # fmt: skip
