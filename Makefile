@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint format bench demo clean
+.PHONY: install test test-all lint format bench demo demo-scripted clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,7 +34,10 @@ bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 	$(PY) benchmarks/bench_losses.py
 	@if [ -d data/in_dist ]; then $(PY) benchmarks/bench_train.py --dataset data/in_dist; fi
 
-demo: $(STAMP)  ## scripted controller on a few goals -> outputs/demo/
+demo: $(STAMP)  ## the main job, small: datasets, BC/IQL/DiSA-IQL, both goal sets -> outputs/demo/
+	$(PY) -m disa_iql.reproduce profile=demo runs_dir=outputs/demo/runs $(ARGS)
+
+demo-scripted: $(STAMP)  ## the scripted controller on a few goals -> outputs/scripted/
 	$(PY) -m envs.demo
 
 .PHONY: behavior datasets data-info

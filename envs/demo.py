@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n-goals", type=int, default=8, help="episodes, one goal each")
     parser.add_argument("--seed", type=int, default=3407)
     parser.add_argument("--goal-region", default="full", choices=["full", "left", "right"])
-    parser.add_argument("--out", type=Path, default=Path("outputs/demo"))
+    parser.add_argument("--out", type=Path, default=Path("outputs/scripted"))
     args = parser.parse_args(argv)
 
     torch.manual_seed(args.seed)

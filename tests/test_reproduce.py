@@ -103,7 +103,7 @@ def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):
         existing_dataset(path, 10, "def")
 
 
-@pytest.mark.parametrize("profile", ["smoke", "default", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "demo", "default", "paper"])
 def test_profiles_compose_into_one_training_multirun(profile):
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("reproduce", overrides=[f"profile={profile}"])
@@ -156,7 +156,7 @@ def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
     results = tmp_path / "results"
     report = (results / "REPORT.md").read_text()
     for title in ("Table I: in-distribution", "Table II: out-of-distribution", "Table II by half"):
-        assert title in report
+        assert title in report and title in output  # the tables are also the printed summary
     for stem, n_cells in (("table1_in_dist", 12), ("table2_ood", 12), ("table2_ood_halves", 24)):
         cells = _table_cells((results / f"{stem}.md").read_text())
         assert len(cells) == n_cells and all(CELL.match(c) for c in cells), cells

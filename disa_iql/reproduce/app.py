@@ -142,6 +142,8 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
                                    seeds).values()) for t in tasks}  # fmt: skip
         found = {c.cell: c for cells in by_task.values() for c in cells}
         report = write_report(out, ctx, by_task, cfg.bootstrap_samples, cfg.trajectory_episodes)
+        for table in sorted(out.glob("table*.md")):  # the summary: each table as written
+            print(f"\n{table.read_text().rstrip()}")
     return check_finished(report, list(found.values()))
 
 
