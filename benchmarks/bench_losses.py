@@ -26,9 +26,9 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plain_iql import PlainIQL  # noqa: E402
 
-from disa_iql.algorithms import Algorithm, make_algorithm  # noqa: E402
-from disa_iql.config import ALGO_SCHEMAS, PENALTY_SCHEMAS  # noqa: E402
+from disa_iql.algorithms import ALGORITHMS, Algorithm, make_algorithm  # noqa: E402
 from disa_iql.losses import FusedIQLLoss  # noqa: E402
+from disa_iql.penalties import PENALTY_REGISTRY  # noqa: E402
 
 OBS, ACT, BATCH = 11, 5, 256
 
@@ -63,12 +63,13 @@ def _load() -> str:
 
 
 def _algorithm(name: str, penalty: str | None = None, **overrides) -> Algorithm:
-    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS[name]))
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[name].config))
     cfg.update(overrides)
-    pen = (
-        OmegaConf.to_container(OmegaConf.structured(PENALTY_SCHEMAS[penalty])) if penalty else None
-    )
-    return make_algorithm(cfg, OBS, ACT, pen)
+    if penalty is not None:
+        cfg["penalty"] = OmegaConf.to_container(
+            OmegaConf.structured(PENALTY_REGISTRY[penalty].Config)
+        )
+    return make_algorithm(cfg, OBS, ACT)
 
 
 def _update(algo: Algorithm, batch: TensorDict) -> Callable[[], object]:
@@ -117,7 +118,7 @@ def main() -> None:
         ("IQL, stock torchrl IQLLoss.forward", _update(_torchrl_iql(), batch), args.steps)
     )
     entries.append(("IQL (FusedIQLLoss)", _update(_algorithm("iql"), batch), args.steps))
-    for penalty in PENALTY_SCHEMAS:
+    for penalty in PENALTY_REGISTRY:
         algo = _algorithm("disa_iql", penalty=penalty)
         entries.append((f"DiSA-IQL, penalty={penalty}", _update(algo, batch), args.steps))
 

@@ -9,15 +9,7 @@ defaults:
   - profile: default
   - override hydra/job_logging: stdout  # no log file in the launch directory
   - _self_
-
-what: tables
-runs_dir: multirun/train        # the grid's sweep dir is <runs_dir>/<profile.experiment>
-behavior_checkpoint: null       # null: the checkpoint shipped in the repository
-launcher: parallel              # hydra/launcher of the grid: parallel (joblib), slurm, ray_local, ...
-n_jobs: -1                      # parallel (joblib) jobs; -1: one per CPU core
-report_only: false              # skip steps 1 and 2: rebuild the report from finished runs
-bootstrap_samples: 10000
-trajectory_episodes: 12         # episodes per panel of the trajectory figure
+# Every field's default is in disa_iql/reproduce/config.py (ReproduceConfig).
 
 hydra:
   run:

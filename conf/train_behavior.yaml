@@ -4,14 +4,7 @@ defaults:
   - behavior: sac_ber
   - _self_
 
-seed: 0
-threads: 1
-device: cpu
-# copy the best checkpoint here at the end (e.g. checkpoints/behavior); null = keep in run dir
-export_dir: null
-logger:
-  wandb: offline
-  project: disa-iql-behavior
+# Every field's default is in disa_iql/behavior/config.py (BehaviorAppConfig).
 
 hydra:
   run:

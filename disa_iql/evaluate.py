@@ -1,17 +1,11 @@
 """Batched evaluation on a fixed goal set: 500 goals from seed 3407, deterministic policy.
 
-Also a CLI on a training checkpoint (writes ``metrics.json``, ``trajectories.npz`` and
-``trajectories.png`` next to it, or to ``--out``)::
-
-    python -m disa_iql.evaluate runs/train/ood/disa_iql_count_seed0/checkpoints/latest.pt
-    python -m disa_iql.evaluate CHECKPOINT --task ood --goals 500 --device cpu
+The CLI on a training checkpoint is :mod:`disa_iql.train.evaluate` (``disa-evaluate``).
 """
 
 from __future__ import annotations
 
-import argparse
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -19,12 +13,11 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from disa_iql.errors import reported_errors
 from disa_iql.runinfo import write_json
+from envs.factory import make_env
 from envs.goals import goal_half, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
-from envs.soft_snake import SoftSnakeEnv
 
 EVAL_SEED = 3407
 EVAL_GOALS = 500
@@ -81,9 +74,8 @@ def evaluate_policy(
     """
     device = torch.device(device)
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-        env = SoftSnakeEnv(
-            n_goals, action_mode=action_mode, max_steps=max_steps, device=device, seed=seed
-        )
+        env = make_env({"action_mode": action_mode}, n_goals, max_steps=max_steps,
+                       device=device, seed=seed)  # fmt: skip
         goals = evaluation_goals(n_goals, seed, goal_region).to(device)
         ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)
@@ -125,60 +117,3 @@ def save_evaluation(result: EvalResult, out_dir: str | Path, title: str = "") ->
         "trajectories": npz,
         "figure": plot_trajectories(out_dir / "trajectories.png", result.episodes, title=title),
     }
-
-
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
-    return value
-
-
-def main(argv: Sequence[str] | None = None) -> dict[str, float]:
-    """CLI: evaluate a training checkpoint; prints and returns its metrics. Expected errors
-    (a missing, unreadable or corrupted checkpoint, no GPU) print one line; ``--debug`` shows
-    the traceback."""
-    parser = argparse.ArgumentParser(prog="python -m disa_iql.evaluate", description=__doc__)
-    parser.add_argument("checkpoint", type=Path, help="a run's checkpoints/latest.pt")
-    parser.add_argument("--task", choices=["in_dist", "ood"], help="default: the run's task")
-    parser.add_argument("--goals", type=_positive_int, default=EVAL_GOALS, help="number of goals")
-    parser.add_argument("--max-steps", type=_positive_int, default=150)
-    parser.add_argument("--device", default="auto", help="auto, cpu or cuda")
-    parser.add_argument("--out", type=Path, help="default: <run dir>/eval_step<step>")
-    parser.add_argument("--debug", action="store_true", help="full traceback on errors")
-    args = parser.parse_args(argv)
-    with reported_errors(args.debug):
-        return _evaluate_checkpoint(args)
-
-
-def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
-    from disa_iql.train.checkpoint import load_policy
-    from disa_iql.train.config import resolve_device
-
-    device = resolve_device(args.device)
-    policy, meta, step = load_policy(args.checkpoint, device)
-    task = meta.config["task"]
-    per_half = task["per_half"] if args.task is None else args.task == "ood"
-    start = time.perf_counter()
-    result = evaluate_policy(
-        policy,
-        action_mode=task["action_mode"],
-        n_goals=args.goals,
-        max_steps=args.max_steps,
-        per_half=per_half,
-        device=device,
-        goal_region=task["eval_goal_region"],
-    )
-    seconds = time.perf_counter() - start
-    out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"
-    name = meta.config["algo"]["name"]
-    save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
-    print(f"{args.goals} episodes in {seconds:.1f} s on {device}; written to {out}")
-    for key, value in result.metrics.items():
-        print(f"  {key:24s} {value:.4f}")
-    return result.metrics
-
-
-if __name__ == "__main__":
-    main()

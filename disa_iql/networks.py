@@ -26,8 +26,9 @@ not the mean action.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -58,6 +59,13 @@ class NetworkConfig:
     hidden_sizes: tuple[int, ...] = (256, 256)
     scale_lb: float = 0.1  # tanh_normal only
     head: str = "tanh_normal"
+
+    @classmethod
+    def of_algo(cls, cfg: Mapping[str, Any]) -> NetworkConfig:
+        """Sizes and head of an algo config (``hidden_sizes``, ``policy_head``: a name or a
+        ``PolicyHead``; checkpoints from before the heads have none: ``tanh_normal``)."""
+        head = cfg.get("policy_head", "tanh_normal")
+        return cls(hidden_sizes=tuple(cfg["hidden_sizes"]), head=getattr(head, "name", head))
 
 
 class TanhMeanStateFreeScale(nn.Module):

@@ -58,8 +58,13 @@ def bounds_of(schema: type) -> dict[str, Bound]:
 
 
 def check_node(prefix: str, node: DictConfig) -> None:
-    """Refuse a value of ``node`` outside its schema's :data:`BOUNDS` (``prefix``: the
-    node's key in the config, for the message); ``None`` values are not checked."""
+    """Refuse a value of ``node`` or of a child node (e.g. ``algo.penalty``) outside its
+    schema's :data:`BOUNDS` (``prefix``: the node's key in the config, for the message);
+    ``None`` values are not checked."""
+    for key in node:
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and not child._is_missing() and not child._is_none():
+            check_node(f"{prefix}.{key}", child)
     schema = OmegaConf.get_type(node)
     for key, bound in bounds_of(schema).items() if isinstance(schema, type) else ():
         value = node.get(key)

@@ -10,10 +10,10 @@ from pathlib import Path
 import torch
 
 from envs.controllers import ScriptedController
+from envs.factory import make_env
 from envs.goals import sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import run_episodes
-from envs.soft_snake import SoftSnakeEnv
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     torch.manual_seed(args.seed)
-    env = SoftSnakeEnv(args.n_goals, goal_region=args.goal_region, seed=args.seed)
+    env = make_env({"goal_region": args.goal_region}, args.n_goals, seed=args.seed)
     goals = sample_goals(
         args.n_goals, args.goal_region, generator=torch.Generator().manual_seed(args.seed)
     )

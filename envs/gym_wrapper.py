@@ -93,11 +93,14 @@ class SoftSnakeGymEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self._td is None:
             return None
-        import matplotlib.pyplot as plt
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
         from envs.render import draw_rollout, figure_to_rgb
 
-        fig, ax = plt.subplots(figsize=(4, 4))
+        fig = Figure(figsize=(4, 4))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
         draw_rollout(
             ax,
             np.stack(self._path),
@@ -106,9 +109,7 @@ class SoftSnakeGymEnv(gym.Env):
             success=bool(self._td["success"][0, 0]),
         )
         ax.set_aspect("equal")
-        frame = figure_to_rgb(fig)
-        plt.close(fig)
-        return frame
+        return figure_to_rgb(fig)
 
     @staticmethod
     def _obs(td: TensorDict) -> np.ndarray:

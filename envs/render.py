@@ -13,14 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.colors import to_rgba  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgba
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle
 
 #: at most this many body shapes are drawn per path
 MAX_BODIES = 3
@@ -119,7 +118,8 @@ def save_rollouts_png(
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig = Figure(figsize=(6, 6))
+    ax = fig.subplots()
     for i, (com, color) in enumerate(zip(coms, path_colors(len(coms)), strict=True)):
         draw_rollout(
             ax,
@@ -141,11 +141,12 @@ def save_rollouts_png(
     outcome_legend(ax, body=bodies is not None)
     fig.tight_layout()
     fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
     return path
 
 
-def figure_to_rgb(fig: plt.Figure) -> np.ndarray:
-    """Rasterise a figure to an RGB uint8 array [H, W, 3]."""
-    fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+def figure_to_rgb(fig: Figure) -> np.ndarray:
+    """Rasterise a figure to an RGB uint8 array [H, W, 3] (through an Agg canvas, attached to
+    the figure unless it already has one)."""
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()

@@ -23,6 +23,21 @@ ACTION_MODES: tuple[str, ...] = ("paper", "two_bias")
 #: action / observation sizes per action mode
 ACTION_DIMS = {"paper": 5, "two_bias": 3}
 OBS_DIMS = {"paper": 11, "two_bias": 7}
+
+
+def action_bounds(
+    action_mode: str = "paper", dtype: torch.dtype = torch.float32
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The env action box ``(low, high)`` of ``action_mode``, each ``[act_dim]`` (env units):
+    the ``paper`` mode's four amplitudes in [0, 1] and a bias in [-1, 1]; [-1, 1] otherwise."""
+    act_dim = ACTION_DIMS[action_mode]
+    if action_mode == "paper":
+        low = torch.tensor([0.0, 0.0, 0.0, 0.0, -1.0], dtype=dtype)
+    else:
+        low = -torch.ones(act_dim, dtype=dtype)
+    return low, torch.ones(act_dim, dtype=dtype)
+
+
 #: reward weights: r = -(DIST_WEIGHT d/d0 + |dtheta|/pi) + SUCCESS_BONUS 1[success]
 DIST_WEIGHT = 0.15
 SUCCESS_BONUS = 50.0
@@ -172,11 +187,7 @@ class SoftSnakeEnv(EnvBase):
     def _make_specs(self) -> None:
         bs, dev, dt = self.batch_size, self.device, self.float_dtype
         a_dim, o_dim = ACTION_DIMS[self.action_mode], OBS_DIMS[self.action_mode]
-        if self.action_mode == "paper":
-            low = torch.tensor([0.0, 0.0, 0.0, 0.0, -1.0], dtype=dt)
-        else:
-            low = -torch.ones(a_dim, dtype=dt)
-        high = torch.ones(a_dim, dtype=dt)
+        low, high = action_bounds(self.action_mode, dt)
         self.action_spec = Bounded(
             low=low.expand(*bs, a_dim).to(dev), high=high.expand(*bs, a_dim).to(dev), dtype=dt
         )

@@ -9,13 +9,14 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.objectives import BCLoss, CQLLoss, IQLLoss
 
-from disa_iql.algorithms import ALGORITHM_REGISTRY, make_algorithm
-from disa_iql.config import ALGO_SCHEMAS
+from disa_iql.algorithms import ALGORITHMS, make_algorithm
+from disa_iql.errors import ConfigError
 from disa_iql.losses import DiSAIQLLoss
+from disa_iql.policy import UnitActionPolicy
 
 
 def _cfg(name: str, **overrides):
-    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS[name]))
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[name].config))
     cfg.update(hidden_sizes=[32, 32], **overrides)
     return cfg
 
@@ -26,25 +27,31 @@ def _cfg(name: str, **overrides):
 )
 def test_every_algorithm_takes_a_gradient_step(name, loss_type):
     overrides = {"num_random": 4} if name == "cql" else {}
-    algo = make_algorithm(_cfg(name, **overrides), 7, 3, {"name": "kl", "alpha_0": 0.5})
+    if name == "disa_iql":
+        overrides = {"penalty": {"name": "kl", "alpha_0": 0.5}}
+    algo = make_algorithm(_cfg(name, **overrides), 7, 3)
     assert isinstance(algo.loss, loss_type)
     batch = make_batch(batch=16, obs=7, act=3)  # two_bias mode: obs 7-D, action 3-D
     before = [p.detach().clone() for p in algo.loss.parameters()]
     out = algo.update(batch)
     assert all(torch.isfinite(v).all() for v in out.values())
     assert any(not torch.equal(b, p) for b, p in zip(before, algo.loss.parameters(), strict=True))
-    assert (algo.target_updater is None) == (name == "bc")
+    kinds = [type(s).__name__ for s in algo.schedules]
+    expected = {"bc": [], "disa_iql": ["SoftUpdate", "AlphaSchedule"]}.get(name, ["SoftUpdate"])
+    assert kinds == expected
 
 
 def test_disa_uses_penalty_config_and_total_steps():
-    algo = make_algorithm(_cfg("disa_iql", total_steps=123), 7, 3, {"name": "tv", "c": 2.0})
-    assert algo.loss.total_steps == 123 and algo.loss.penalty.c == 2.0
+    algo = make_algorithm(_cfg("disa_iql", total_steps=123, penalty={"name": "tv", "c": 2.0}), 7, 3)
+    assert algo.loss.total_steps == 123 and algo.loss.penalty.config.c == 2.0
+    assert algo.loss.penalty.alpha_0 == 1.0  # TVPenaltyConfig's default
 
 
 def test_evaluation_policy_is_deterministic_and_in_bounds():
     algo = make_algorithm(_cfg("iql"), 7, 3)
     td = TensorDict({"observation": torch.randn(64, 7)}, [64])
-    a1, a2 = algo.policy(td.clone())["action"], algo.policy(td.clone())["action"]
+    policy = UnitActionPolicy(algo.actor, -torch.ones(3), torch.ones(3), deterministic=True)
+    a1, a2 = policy(td.clone())["action"], policy(td.clone())["action"]
     assert torch.equal(a1, a2) and a1.abs().max() <= 1
     assert not a1.requires_grad
 
@@ -56,9 +63,9 @@ def test_optimiser_groups_carry_config_learning_rates():
 
 
 def test_unknown_algorithm_lists_valid_names():
-    with pytest.raises(KeyError, match="bc, cql, disa_iql, iql"):
+    with pytest.raises(ConfigError, match="bc, cql, disa_iql, iql"):
         make_algorithm({"name": "td3"}, 7, 3)
-    assert set(ALGORITHM_REGISTRY) >= {"bc", "cql", "iql", "disa_iql"}
+    assert list(ALGORITHMS)[:4] == ["bc", "cql", "iql", "disa_iql"]  # the paper's order
 
 
 def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
@@ -74,7 +81,7 @@ def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
     )
     expected = torch.autograd.grad(expected_total, params, allow_unused=True)
     algo.optimizer.step = lambda: None  # keep the weights: compare the gradients only
-    algo.target_updater = None
+    algo.schedules = ()
     torch.manual_seed(0)
     algo.update(batch.clone())
     for p, g in zip(params, expected, strict=True):

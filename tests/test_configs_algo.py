@@ -1,4 +1,5 @@
-"""The ``algo`` and ``penalty`` config groups compose with Hydra and build the algorithms."""
+"""``algo=<name>`` and ``penalty=<name>`` compose from the registered dataclasses (through the
+real ``conf/train.yaml``) and build the algorithms; the penalty is DiSA-IQL's own."""
 
 from __future__ import annotations
 
@@ -9,51 +10,102 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-import disa_iql.config  # noqa: F401  (registers the schemas)
-from disa_iql.algorithms import make_algorithm
-from disa_iql.penalties import available_penalties, make_penalty
+import disa_iql.train.config  # noqa: F401  (registers the schemas and resolvers)
+from disa_iql.algorithms import ALGORITHMS, make_algorithm, run_tag
+from disa_iql.penalties import PENALTY_REGISTRY, available_penalties, make_penalty
+from disa_iql.train.config import upgrade_config
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 ALGOS = ["bc", "cql", "iql", "disa_iql"]
 PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
 
 
-def _compose(*overrides: str):
-    # No primary config exists yet: compose the groups directly.
+def _compose(*overrides: str, hydra: bool = False):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose(config_name=None, overrides=list(overrides))
+        return compose("train", overrides=list(overrides), return_hydra_config=hydra)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_algo_yaml_composes_with_design_defaults(algo):
-    cfg = _compose(f"+algo={algo}").algo
+def test_algo_composes_with_design_defaults(algo):
+    cfg = _compose(f"algo={algo}").algo
     assert cfg.name == algo and list(cfg.hidden_sizes) == [256, 256]
-    assert cfg.total_steps == 60_000 and cfg.batch_size == 256
+    assert cfg.total_steps == 60_000 and "batch_size" not in cfg  # the experiment's batch
     if algo in ("iql", "disa_iql"):
         assert (cfg.expectile, cfg.temperature, cfg.gamma, cfg.tau) == (0.7, 3.0, 0.99, 0.005)
         assert cfg.lr_actor == cfg.lr_qvalue == cfg.lr_value == 1e-4
         assert cfg.num_qvalue_nets == 2
     if algo == "cql":
         assert (cfg.min_q_weight, cfg.num_random) == (0.5, 50)
+    assert ("penalty" in cfg) == (algo == "disa_iql")
+
+
+def test_disa_default_penalty_is_its_dataclass_default():
+    cfg = _compose("algo=disa_iql").algo
+    assert cfg.penalty.name == "count" and cfg.penalty.alpha_0 == 0.1  # DESIGN.md 4.2
+    assert OmegaConf.to_container(cfg.penalty) == OmegaConf.to_container(
+        OmegaConf.structured(ALGORITHMS["disa_iql"].config).penalty
+    )
 
 
 @pytest.mark.parametrize("penalty", PENALTIES)
-def test_penalty_yaml_composes_and_builds(penalty):
-    cfg = _compose("+algo=disa_iql", f"+penalty={penalty}")
-    kwargs = OmegaConf.to_container(cfg.penalty)
+def test_penalty_selects_algo_penalty_and_builds(penalty):
+    cfg = _compose("algo=disa_iql", f"penalty={penalty}")
+    assert "penalty" not in cfg  # not a top-level node: DiSA-IQL's own
+    kwargs = OmegaConf.to_container(cfg.algo.penalty)
     built = make_penalty(kwargs.pop("name"), **kwargs)
-    assert built.alpha_0 == cfg.penalty.alpha_0
-    algo = make_algorithm(OmegaConf.to_container(cfg.algo), 7, 3, cfg.penalty)
+    assert built.alpha_0 == cfg.algo.penalty.alpha_0
+    algo = make_algorithm(OmegaConf.to_container(cfg.algo, resolve=True), 7, 3)
     assert type(algo.loss.penalty) is type(built)
+    assert OmegaConf.to_container(cfg.algo.penalty) == OmegaConf.to_container(
+        OmegaConf.structured(PENALTY_REGISTRY[penalty].Config)
+    )  # each default written once: in the penalty's Config
 
 
-def test_every_registered_builtin_has_a_yaml():
+def test_penalty_overrides_are_typed_and_per_kind():
+    cfg = _compose("algo=disa_iql", "penalty=tv", "algo.penalty.c=0.3")
+    assert cfg.algo.penalty.c == 0.3 and "num_states" not in cfg.algo.penalty
+    with pytest.raises(ConfigCompositionException):
+        _compose("algo=disa_iql", "penalty=tv", "algo.penalty.num_states=3")  # count's key
+
+
+@pytest.mark.parametrize("algo", ["bc", "cql", "iql"])
+def test_a_penalty_for_an_unpenalised_algorithm_fails_at_composition(algo):
+    with pytest.raises(ConfigCompositionException, match="penalty"):
+        _compose(f"algo={algo}", "penalty=count")
+
+
+def test_run_dirs_name_the_penalty_of_penalised_algorithms_only():
+    def subdir(*overrides):
+        return _compose(*overrides, hydra=True).hydra.sweep.subdir
+
+    assert subdir("algo=iql", "task=ood") == "ood/iql_seed0"
+    assert subdir("algo=disa_iql", "penalty=tv", "seed=2") == "in_dist/disa_iql_tv_seed2"
+    assert run_tag("iql", "count") == "iql" and run_tag("disa_iql", "kl") == "disa_iql_kl"
+
+
+def test_yaml_variant_extends_a_registered_algorithm():
+    cfg = _compose("algo=cql_fast").algo
+    assert cfg.name == "cql" and cfg.num_random == 10 and cfg.min_q_weight == 0.5
+
+
+def test_every_registered_algorithm_and_penalty_is_selectable():
     assert set(PENALTIES) <= set(available_penalties())
-    assert sorted(p.stem for p in Path(CONF, "penalty").glob("*.yaml")) == sorted(PENALTIES)
-    assert _compose("+penalty=count").penalty.alpha_0 == 0.1  # DESIGN.md 4.2
+    for name in ALGORITHMS:
+        assert _compose(f"algo={name}").algo.name == name
 
 
 def test_structured_schema_rejects_wrong_types():
     with pytest.raises(ConfigCompositionException, match="expectile"):
-        _compose("+algo=iql", "algo.expectile=high")
-    assert _compose("+algo=iql", "algo.expectile=0.9").algo.expectile == 0.9
+        _compose("algo=iql", "algo.expectile=high")
+    assert _compose("algo=iql", "algo.expectile=0.9").algo.expectile == 0.9
+
+
+def test_configs_of_the_layout_before_algo_penalty_upgrade():
+    old_penalty = {"name": "tv", "alpha_0": 1.0, "c": 0.5}
+    old = {"algo": {"name": "disa_iql", "batch_size": 256}, "penalty": old_penalty}
+    assert upgrade_config(old) == {"algo": {"name": "disa_iql", "penalty": old_penalty}}
+    bc = {"algo": {"name": "bc", "batch_size": 256}, "penalty": old_penalty}
+    assert upgrade_config(bc) == {"algo": {"name": "bc"}}
+    today = _compose("algo=disa_iql")
+    today = OmegaConf.to_container(today, resolve=True, enum_to_str=True)
+    assert upgrade_config(today) == today

@@ -11,8 +11,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.objectives import CQLLoss
 
-from disa_iql.algorithms import make_algorithm
-from disa_iql.config import ALGO_SCHEMAS
+from disa_iql.algorithms import ALGORITHMS, make_algorithm
 from disa_iql.losses import FusedCQLLoss
 from disa_iql.losses.cql import cql_logsumexp
 from disa_iql.networks import action_spec
@@ -154,7 +153,7 @@ def test_bf16_agrees_with_fp32():
 
 
 def test_bf16_training_reduces_the_critic_loss():
-    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS["cql"]))
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32], num_random=5, lr_qvalue=1e-3)
     torch.manual_seed(0)
     algo = make_algorithm(cfg, 11, ACT)
@@ -168,6 +167,6 @@ def test_bf16_training_reduces_the_critic_loss():
 def test_precision_is_validated_and_configurable():
     with pytest.raises(ValueError, match="precision"):
         _build(precision="fp16")
-    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS["cql"]))
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32], precision="fp32")
     assert make_algorithm(cfg, 11, ACT).loss.precision == "fp32"

@@ -8,9 +8,10 @@ import torch
 from tensordict import TensorDictBase
 from train_helpers import compose_train, read_json
 
-from disa_iql.evaluate import evaluate_policy, evaluation_goals, main
+from disa_iql.evaluate import evaluate_policy, evaluation_goals
 from disa_iql.train.app import run
 from disa_iql.train.checkpoint import FORMAT, LATEST, load_checkpoint, load_policy
+from disa_iql.train.evaluate import main
 
 
 def _still(td: TensorDictBase) -> TensorDictBase:

@@ -20,12 +20,16 @@ BAD_VALUES = [
     ("iql", "algo.gamma=2.0", "algo.gamma=2.0 is out of range: it must be in (0, 1]"),
     ("iql", "algo.temperature=-3", "algo.temperature=-3.0 is out of range"),
     ("iql", "algo.num_qvalue_nets=0", "algo.num_qvalue_nets=0 is out of range: it must be >= 1"),
-    ("disa_iql", "penalty=tv penalty.c=-1", "penalty.c=-1.0 is out of range: it must be >= 0"),
-    ("disa_iql", "penalty.alpha_0=-0.1", "penalty.alpha_0=-0.1 is out of range"),
-    ("disa_iql", "penalty=kl penalty.rho_max=0", "penalty.rho_max=0.0 is out of range"),
-    ("disa_iql", "penalty.num_states=0", "penalty.num_states=0.0 is out of range"),
+    (
+        "disa_iql",
+        "penalty=tv algo.penalty.c=-1",
+        "algo.penalty.c=-1.0 is out of range: it must be >= 0",
+    ),
+    ("disa_iql", "algo.penalty.alpha_0=-0.1", "algo.penalty.alpha_0=-0.1 is out of range"),
+    ("disa_iql", "penalty=kl algo.penalty.rho_max=0", "algo.penalty.rho_max=0.0 is out of range"),
+    ("disa_iql", "algo.penalty.num_states=0", "algo.penalty.num_states=0.0 is out of range"),
     ("iql", "experiment.learning_rate=nan", "experiment.learning_rate=nan is not a finite"),
-    ("disa_iql", "penalty.alpha_0=nan", "penalty.alpha_0=nan is not a finite number"),
+    ("disa_iql", "algo.penalty.alpha_0=nan", "algo.penalty.alpha_0=nan is not a finite number"),
     ("iql", "algo.expectile=nan", "algo.expectile=nan is not a finite number"),
     ("iql", "algo.gamma=inf", "algo.gamma=inf is not a finite number"),
     ("iql", "algo.hidden_sizes=[0]", "algo.hidden_sizes=[0] is out of range: it must be >= 1"),
@@ -103,7 +107,7 @@ def test_cli_prints_one_line_not_a_traceback(tiny_dataset, tmp_path):
     ],
 )
 def test_evaluate_cli_bad_checkpoint_is_one_line(args, message, capsys):
-    from disa_iql.evaluate import main as evaluate_main
+    from disa_iql.train.evaluate import main as evaluate_main
 
     with pytest.raises(SystemExit) as exit_info:
         evaluate_main([*args, "--device", "cpu"])
@@ -114,7 +118,7 @@ def test_evaluate_cli_bad_checkpoint_is_one_line(args, message, capsys):
 
 @pytest.mark.parametrize("flag", ["--goals", "--max-steps"])
 def test_evaluate_cli_refuses_non_positive_counts(flag, capsys):
-    from disa_iql.evaluate import main as evaluate_main
+    from disa_iql.train.evaluate import main as evaluate_main
 
     with pytest.raises(SystemExit) as exit_info:
         evaluate_main(["x.pt", flag, "0"])

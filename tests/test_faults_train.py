@@ -18,7 +18,6 @@ from train_helpers import compose_train, read_json
 
 import disa_iql.train.checkpoint as ckpt
 from disa_iql.errors import CheckpointError, ConfigError
-from disa_iql.evaluate import main as evaluate_main
 from disa_iql.runinfo import check_name, temporary_path
 from disa_iql.train.app import run
 from disa_iql.train.checkpoint import (
@@ -32,6 +31,7 @@ from disa_iql.train.checkpoint import (
     load_resumable,
     save_checkpoint,
 )
+from disa_iql.train.evaluate import main as evaluate_main
 from disa_iql.train.lock import LOCK_FILE, RunLock
 from disa_iql.train.loop import SimulatedFailure
 

@@ -13,8 +13,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import IQLLoss
 
-from disa_iql.algorithms import make_algorithm
-from disa_iql.config import ALGO_SCHEMAS
+from disa_iql.algorithms import ALGORITHMS, make_algorithm
 from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
 from disa_iql.losses.actor_score import actor_score
 from disa_iql.networks import (
@@ -140,26 +139,26 @@ def test_deterministic_iql_actor_loss_is_advantage_weighted_mse():
 
 
 def _cfg(name: str, **overrides) -> dict:
-    cfg = OmegaConf.to_container(OmegaConf.structured(ALGO_SCHEMAS[name]))
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[name].config))
     return {**cfg, "hidden_sizes": [16, 16], **overrides}
 
 
 def test_bc_deterministic_is_mse_and_probabilistic_is_nll():
     batch = make_batch(batch=16)
     algo = make_algorithm(_cfg("bc"), OBS, ACT)
-    assert head_of(algo.policy.actor) == "deterministic"
+    assert head_of(algo.actor) == "deterministic"
     out = algo.loss(batch.clone())
-    with torch.no_grad():
-        pred = algo.policy(batch.clone())["action"]
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        pred = algo.actor(batch.clone())["action"]
     torch.testing.assert_close(out["loss_bc"], (pred - batch["action"]).pow(2).mean())
     nll = make_algorithm(_cfg("bc", policy_head="gaussian_tanh_mean"), OBS, ACT)
-    dist = nll.policy.actor.get_dist(batch.clone())
+    dist = nll.actor.get_dist(batch.clone())
     expected = -dist.log_prob(batch["action"]).mean()
     torch.testing.assert_close(nll.loss(batch.clone())["loss_bc"], expected)
 
 
 def test_default_heads_per_algorithm():
-    heads = {name: ALGO_SCHEMAS[name]().policy_head.name for name in ALGO_SCHEMAS}
+    heads = {name: spec.config().policy_head.name for name, spec in ALGORITHMS.items()}
     assert heads == {"bc": "deterministic", "cql": "tanh_normal",
                      "iql": "gaussian_tanh_mean", "disa_iql": "gaussian_tanh_mean"}  # fmt: skip
 

@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import pytest
 import torch
 from loss_batches import build, losses_and_grads, make_batch, make_nets
 from torchrl.objectives import IQLLoss, SoftUpdate
 
-from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
-from disa_iql.penalties import CountPenalty, Penalty, PenaltyInputs, register_penalty
+from disa_iql.losses import AlphaSchedule, DiSAIQLLoss, FusedIQLLoss
+from disa_iql.penalties import (
+    CountPenalty,
+    CountPenaltyConfig,
+    Penalty,
+    PenaltyInputs,
+    register_penalty,
+)
 
 TERMS = ("loss_actor", "loss_qvalue", "loss_value", "entropy")
 
@@ -93,7 +100,7 @@ class _Spy(Penalty):
     """Wraps a penalty and records what it returned."""
 
     def __init__(self, inner: Penalty) -> None:
-        super().__init__(inner.alpha_0)
+        super().__init__(inner.config)
         self.inner = inner
         self.requires_value_grad = inner.requires_value_grad
         self.outputs: list[torch.Tensor] = []
@@ -108,7 +115,7 @@ class _Constant(Penalty):
     requires_count = False
 
     def __init__(self, values: torch.Tensor, alpha_0: float) -> None:
-        super().__init__(alpha_0)
+        super().__init__(alpha_0=alpha_0)
         self.values = values
 
     def forward(self, inputs: PenaltyInputs) -> torch.Tensor:
@@ -133,13 +140,15 @@ def test_penalty_reaches_no_network_gradient(kind):
         torch.testing.assert_close(grads[key], c_grads[key], rtol=0, atol=0)
 
 
-def test_alpha_schedule_is_linear_and_resumes_from_state_dict():
+def test_alpha_schedule_is_linear_stepped_explicitly_and_resumes_from_state_dict():
     nets, batch = make_nets(), make_batch()
     loss = build(DiSAIQLLoss, nets, penalty=CountPenalty(alpha_0=0.2), total_steps=4)
-    seen = [loss(batch.clone())["alpha"].item() for _ in range(6)]
+    schedule, seen = AlphaSchedule(loss), []
+    for _ in range(6):
+        seen.append(loss(batch.clone())["alpha"].item())
+        schedule.step()
     assert seen == pytest.approx([0.2, 0.15, 0.1, 0.05, 0.0, 0.0])
-    with torch.no_grad():  # evaluation does not advance the schedule
-        loss(batch.clone())
+    loss(batch.clone())  # computing the loss never moves the schedule
     assert int(loss.schedule_step) == 6
 
     state = build(DiSAIQLLoss, nets, penalty="count", total_steps=10)
@@ -148,6 +157,22 @@ def test_alpha_schedule_is_linear_and_resumes_from_state_dict():
     resumed.load_state_dict(state.state_dict())
     assert "schedule_step" in state.state_dict()
     assert resumed.alpha == pytest.approx(0.1 * (1 - 3 / 10))
+
+
+def test_public_term_methods_apply_the_penalty():
+    """DiSA's actor_loss / qvalue_loss / value_loss equal its forward's terms (penalised),
+    not IQLLoss's plain IQL ones."""
+    nets, batch = make_nets(), make_batch()
+    loss = build(DiSAIQLLoss, nets, penalty=CountPenalty(alpha_0=5.0), total_steps=10)
+    out = loss(batch.clone())
+    plain = build(FusedIQLLoss, nets)(batch.clone())
+    for key, method in (("loss_actor", loss.actor_loss), ("loss_qvalue", loss.qvalue_loss),
+                        ("loss_value", loss.value_loss)):  # fmt: skip
+        value, _ = method(batch.clone())
+        assert torch.equal(value, out[key]), key
+    assert not torch.equal(out["loss_actor"], plain["loss_actor"])
+    assert not torch.equal(out["loss_qvalue"], plain["loss_qvalue"])
+    assert torch.equal(out["loss_value"], plain["loss_value"])  # the penalty is not in V's loss
 
 
 def test_set_keys_renames_count_and_reward():
@@ -202,9 +227,16 @@ def test_missing_count_key_is_reported():
     assert out["penalty"] == 0
 
 
-@register_penalty("test_half_count")
+@dataclass
+class _HalfCountConfig(CountPenaltyConfig):
+    name: str = "test_half_count"
+
+
+@register_penalty
 class _HalfCount(CountPenalty):
     """A user-registered penalty: half the paper's count penalty."""
+
+    Config = _HalfCountConfig
 
     def forward(self, inputs: PenaltyInputs) -> torch.Tensor:
         return 0.5 * super().forward(inputs)

@@ -9,6 +9,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from disa_iql.errors import ConfigError
 from disa_iql.penalties import (
     Chi2Penalty,
     CountPenalty,
@@ -34,7 +35,7 @@ def test_registry_lists_builtin_kinds():
 
 
 def test_unknown_penalty_lists_valid_names():
-    with pytest.raises(KeyError) as err:
+    with pytest.raises(ConfigError) as err:
         make_penalty("entropy")
     message = str(err.value)
     assert "'entropy'" in message

@@ -137,3 +137,34 @@ def test_v1_checkpoint_loads_as_tanh_normal_on_raw_observations(tiny_dataset, tm
     assert meta.config["preprocess"]["observation"] == "raw"
     obs = TensorDict({"observation": torch.randn(8, 11)}, [8])
     assert torch.equal(old(obs.clone())["action"], policy(obs.clone())["action"])
+
+
+def test_runs_recorded_before_algo_penalty_load_resume_and_are_reused(tiny_dataset, tmp_path):
+    """A run directory of the layout before the penalty moved into ``algo`` (top-level
+    ``penalty``, ``algo.batch_size``): its checkpoint evaluates as before, a restart with
+    today's config continues it, and a finished one is reused, not retrained."""
+    import json
+
+    keys = ("steps", "log_interval", "eval_interval", "checkpoint_interval")
+    short = [f"experiment.{key}={20 if key == 'steps' else 10}" for key in keys]
+    cfg = compose_train(tiny_dataset, *short, "penalty=tv", algo="disa_iql")
+    run(cfg, tmp_path / "run")
+    path = tmp_path / "run" / "checkpoints" / LATEST
+    policy, _, _ = load_policy(path, torch.device("cpu"))
+
+    def old_layout(config: dict) -> dict:
+        algo = {**config["algo"], "batch_size": 32}
+        return {**config, "penalty": algo.pop("penalty"), "algo": algo}
+
+    state = load_checkpoint(path)
+    state["meta"]["config"] = old_layout(state["meta"]["config"])
+    torch.save(state, tmp_path / "old.pt")  # no sidecar: loads unverified, as old files do
+    old, meta, _ = load_policy(tmp_path / "old.pt", torch.device("cpu"))
+    assert meta.config["algo"]["penalty"]["name"] == "tv" and "penalty" not in meta.config
+    obs = TensorDict({"observation": torch.randn(8, 11)}, [8])
+    assert torch.equal(old(obs.clone())["action"], policy(obs.clone())["action"])
+
+    config_file = tmp_path / "run" / "config.json"
+    config_file.write_text(json.dumps(old_layout(json.loads(config_file.read_text()))))
+    results = run(cfg, tmp_path / "run")  # the same run: kept, not refused or retrained
+    assert results["steps"] == 20

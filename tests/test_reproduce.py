@@ -17,7 +17,12 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.reproduce.grid import ReproduceError, existing_dataset, training_command
+from disa_iql.reproduce.grid import (
+    ReproduceError,
+    existing_dataset,
+    training_command,
+    training_commands,
+)
 from disa_iql.reproduce.report import reading
 from disa_iql.reproduce.stats import bootstrap_ci
 from disa_iql.reproduce.tables import paper_table, to_latex, to_markdown
@@ -110,13 +115,18 @@ def test_profiles_compose_into_one_training_multirun(profile):
         with pytest.raises(ConfigCompositionException, match="profile.seedz"):
             compose("reproduce", overrides=[f"profile={profile}", "profile.seedz=[0]"])
     p = cfg.profile
-    command = training_command(p, "runs", "parallel", 2, tasks=list(p.tasks), algos=list(p.algos),
-                               penalties=[p.penalty], seeds=list(p.seeds))  # fmt: skip
-    assert command[2:4] == ["disa_iql.train", "-m"]
-    assert f"algo={','.join(p.algos)}" in command and "task=in_dist,ood" in command
+    commands = training_commands(p, "runs", "parallel", 2, tasks=list(p.tasks),
+                                 algos=list(p.algos), penalties=[p.penalty],
+                                 seeds=list(p.seeds))  # fmt: skip
+    plain = [a for a in p.algos if a != "disa_iql"]
+    swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
+    assert swept == [f"algo={','.join(plain)}", "algo=disa_iql"]  # penalty= for DiSA only
+    assert [any(a.startswith("penalty=") for a in c) for c in commands] == [False, True]
+    command = commands[-1]
+    assert command[2:4] == ["disa_iql.train", "-m"] and "task=in_dist,ood" in command
     assert f"seed={','.join(map(str, p.seeds))}" in command
     assert "hydra/launcher=parallel" in command and "hydra.launcher.n_jobs=2" in command
-    grid = {"tasks": ["ood"], "algos": ["bc"], "penalties": ["count"], "seeds": [0]}
+    grid = {"tasks": ["ood"], "algos": ["bc"], "penalties": None, "seeds": [0]}
     slurm = training_command(p, "runs", "slurm", 2, **grid)
     assert "hydra/launcher=slurm" in slurm and not any("n_jobs" in a for a in slurm)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
@@ -175,7 +185,7 @@ def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
     )
     runs_csv = (results / "runs.csv").read_text().splitlines()
     assert len(runs_csv) == 1 + 16 and "right_success_rate" in runs_csv[0]
-    assert "algo=cql_fast,disa_iql,iql,bc" in output
+    assert "algo=cql_fast,iql,bc" in output and "algo=disa_iql penalty=count" in output
 
     again = _reproduce(tmp_path)  # datasets and all 16 runs are reused, not recomputed
     assert again.count("present (40 episodes), reused") == 2

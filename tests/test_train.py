@@ -133,9 +133,8 @@ def test_wandb_offline_run(tiny_dataset, tmp_path, monkeypatch):
     cfg = compose_train(tiny_dataset, "logger=wandb_offline", "experiment.steps=50", algo="bc")
     run(cfg, tmp_path)
     assert list((tmp_path / "wandb").glob("offline-run-*"))
-    assert (tmp_path / "torchrl_csv" / "scalars" / "loss_bc.csv").exists() or list(
-        (tmp_path / "torchrl_csv" / "scalars").glob("loss*.csv")
-    )
+    assert not (tmp_path / "torchrl_csv").exists()  # one plain sink: metrics.csv/.json
+    assert "loss_bc" in (tmp_path / "metrics.csv").read_text()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")

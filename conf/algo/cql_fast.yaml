@@ -5,5 +5,4 @@ defaults:
   - cql
   - _self_
 
-name: cql
 num_random: 10

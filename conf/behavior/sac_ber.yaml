@@ -3,6 +3,5 @@ defaults:
   - behavior_schema
   - _self_
 
-name: sac_ber
 ber:
   enabled: true

@@ -5,12 +5,8 @@ defaults:
 
 name: demo
 steps: 3000
-batch_size: 256
-log_interval: 100
 eval_interval: 500
 eval_goals: 50
 final_eval_goals: 200
-eval_max_steps: 150
-checkpoint_interval: 1000
 progress: false
 learning_rate: 1.0e-3

@@ -7,12 +7,6 @@ defaults:
 
 name: laptop
 steps: 20000
-batch_size: 256
-log_interval: 100
 eval_interval: 1000
-eval_goals: 100
-final_eval_goals: 500
-eval_max_steps: 150
-checkpoint_interval: 1000
 progress: false
 learning_rate: 3.0e-4  # 3x the paper's 1e-4 (BC, IQL, DiSA-IQL) for 3x fewer steps; CQL keeps its 3e-4

@@ -10,6 +10,4 @@ log_interval: 50
 eval_interval: 150
 eval_goals: 20
 final_eval_goals: 50
-eval_max_steps: 150
 checkpoint_interval: 100
-progress: true

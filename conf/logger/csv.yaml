@@ -1,7 +1,6 @@
-# CSV only (TorchRL CSVLogger + metrics.csv): the fastest, used by the tests.
+# No wandb: only the plain metrics.csv / metrics.json (the fastest; used by the tests).
 defaults:
   - logger_schema
   - _self_
 
 wandb: disabled
-project: disa-iql

@@ -4,5 +4,3 @@ defaults:
   - logger_schema
   - _self_
 
-wandb: offline
-project: disa-iql

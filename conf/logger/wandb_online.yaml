@@ -4,4 +4,3 @@ defaults:
   - _self_
 
 wandb: online
-project: disa-iql

@@ -11,6 +11,4 @@ episodes: 10000
 data_dir: data/default
 seeds: [0, 1, 2]
 algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
-results_dir: results
-logger: wandb_offline
 ablation_seeds: [0, 1, 2]

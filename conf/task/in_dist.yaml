@@ -5,7 +5,3 @@ defaults:
 
 name: in_dist
 dataset: ${data_dir}/in_dist
-goal_region: full
-action_mode: paper
-eval_goal_region: full
-per_half: false

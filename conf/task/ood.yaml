@@ -7,6 +7,4 @@ defaults:
 name: ood
 dataset: ${data_dir}/ood
 goal_region: left
-action_mode: paper
-eval_goal_region: full
 per_half: true

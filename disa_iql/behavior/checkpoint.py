@@ -13,50 +13,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
 from torch import nn
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from disa_iql.errors import CheckpointError
 from disa_iql.networks import NetworkConfig, make_actor
-from envs.action_scaling import unit_to_action
-from envs.soft_snake import SoftSnakeEnv
+from disa_iql.policy import UnitActionPolicy
+from envs.factory import action_bounds
 
 FORMAT = "disa-iql-behavior-v1"
 WEIGHTS, META = "policy.pt", "policy.json"
-
-
-class UnitActionPolicy:
-    """Wrap an actor acting in [-1, 1]^A into a policy writing ``action`` in env units.
-
-    ``deterministic`` uses the head's deterministic action (e.g. tanh of the mean);
-    ``observation_transform`` (e.g. a TorchRL ``ObservationNorm``) maps the env's
-    ``observation`` to what the actor was trained on.
-    """
-
-    def __init__(
-        self,
-        actor: nn.Module,
-        low: torch.Tensor,
-        high: torch.Tensor,
-        deterministic: bool = True,
-        observation_transform: nn.Module | None = None,
-    ) -> None:
-        self.actor, self.low, self.high = actor, low, high
-        self.observation_transform = observation_transform
-        self.exploration = (
-            ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        )
-
-    @torch.no_grad()
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
-        obs = td.select("observation")
-        if self.observation_transform is not None:
-            obs = self.observation_transform(obs)
-        with set_exploration_type(self.exploration):
-            unit = self.actor(obs).get("action")
-        td.set("action", unit_to_action(unit, self.low, self.high))
-        return td
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -116,8 +81,6 @@ def load_behavior_policy(
     actor = make_actor(meta["obs_dim"], meta["act_dim"], net)
     actor.load_state_dict(torch.load(weights_path, map_location="cpu", weights_only=True))
     actor = actor.to(device).eval()
-    spec = SoftSnakeEnv(1, **meta["env"]).action_spec.space
-    policy = UnitActionPolicy(
-        actor, spec.low[0].to(device), spec.high[0].to(device), deterministic=deterministic
-    )
+    low, high = action_bounds(meta["env"].get("action_mode", "paper"))
+    policy = UnitActionPolicy(actor, low.to(device), high.to(device), deterministic=deterministic)
     return policy, meta

@@ -10,10 +10,7 @@ import argparse
 import csv
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure
 
 
 def read_curve(run_dir: Path) -> tuple[list[int], list[float]]:
@@ -35,7 +32,8 @@ def main(argv: list[str] | None = None) -> None:
     curves = {label: read_curve(run) for label, run in zip(labels, args.runs, strict=True)}
     common = min(steps[-1] for steps, _ in curves.values())
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for label, (steps, success) in curves.items():
         kept = [(s, v) for s, v in zip(steps, success, strict=True) if s <= common]
         ax.plot(*zip(*kept, strict=True), marker="o", ms=3, label=label)
@@ -48,7 +46,6 @@ def main(argv: list[str] | None = None) -> None:
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120)
-    plt.close(fig)
 
     print("| env steps | " + " | ".join(labels) + " |")
     print("|---:|" + "---:|" * len(labels))

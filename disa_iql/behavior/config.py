@@ -64,8 +64,7 @@ class BehaviorAppConfig:
     logger: BehaviorLoggerConfig = field(default_factory=BehaviorLoggerConfig)
     seed: int = 0
     threads: int = 1
-    device: str = "cpu"
-    export_dir: str | None = None
+    export_dir: str | None = None  # copy the best checkpoint here at the end; None: keep it
 
 
 def register_behavior_configs() -> None:

@@ -23,14 +23,16 @@ from torchrl.objectives.utils import ValueEstimators
 from tqdm import tqdm
 
 from disa_iql.behavior.backstep import backstep_transitions
-from disa_iql.behavior.checkpoint import UnitActionPolicy, save_policy
+from disa_iql.behavior.checkpoint import save_policy
 from disa_iql.behavior.config import BehaviorConfig
 from disa_iql.behavior.episodes import EpisodeRecorder
 from disa_iql.evaluate import evaluate_policy
 from disa_iql.networks import NetworkConfig, make_actor, make_qvalue
+from disa_iql.policy import UnitActionPolicy
 from disa_iql.signals import GracefulStop
 from envs.action_scaling import action_to_unit, unit_to_action
-from envs.soft_snake import ACTION_DIMS, OBS_DIMS, SoftSnakeEnv
+from envs.factory import make_env
+from envs.soft_snake import ACTION_DIMS, OBS_DIMS
 
 TRANSITION_KEYS = (
     "observation",
@@ -117,7 +119,7 @@ def train_behavior(
     torch.manual_seed(seed)
     mode = "paper"
     obs_dim, act_dim = OBS_DIMS[mode], ACTION_DIMS[mode]
-    env = SoftSnakeEnv(cfg.n_envs, action_mode=mode, goal_region="full", seed=seed)
+    env = make_env({"action_mode": mode, "goal_region": "full"}, cfg.n_envs, seed=seed)
     low, high = env.action_spec.space.low[0], env.action_spec.space.high[0]  # [5]
     agent = make_sac_agent(cfg, obs_dim, act_dim)
     forward, backward = _buffer(cfg.buffer_size), _buffer(cfg.buffer_size)

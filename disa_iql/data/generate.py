@@ -21,6 +21,7 @@ from disa_iql.data.layout import FLOAT_DTYPE
 from disa_iql.data.normalize import NormStats, denormalize_action, normalize_action
 from disa_iql.data.writer import DatasetWriter
 from disa_iql.runinfo import code_version
+from envs.factory import make_env
 from envs.soft_snake import SoftSnakeEnv
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
@@ -186,7 +187,7 @@ def generate_dataset(
     """
     noise = noise or ExplorationNoise()
     seeds = torch.randint(2**31 - 1, (2,), generator=torch.Generator().manual_seed(seed))
-    env = SoftSnakeEnv(min(num_envs, n_episodes), seed=int(seeds[0]), **env_kwargs)
+    env = make_env({}, min(num_envs, n_episodes), seed=int(seeds[0]), **env_kwargs)
     low, high = env.action_spec.space.low[0], env.action_spec.space.high[0]
     start = time.perf_counter()
     with DatasetWriter(path, overwrite=overwrite) as writer:

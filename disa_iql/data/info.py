@@ -75,15 +75,13 @@ def format_summary(metadata: dict) -> str:
 
 def plot_goal_coverage(data: TensorDictBase, png: str | Path, title: str = "") -> Path:
     """Scatter every episode's goal (m), green if reached, red if missed; annulus outlined."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     last = data.get(("next", "done"))[:, 0]
     goal = data.get("goal")[last].numpy()
     success = data.get(("next", "success"))[last, 0].numpy()
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig = Figure(figsize=(6, 6))
+    ax = fig.subplots()
     size = max(0.5, min(8.0, 4000 / max(len(goal), 1)))
     for mask, color, label in ((success, "tab:green", "reached"), (~success, "tab:red", "missed")):
         ax.scatter(
@@ -104,7 +102,6 @@ def plot_goal_coverage(data: TensorDictBase, png: str | Path, title: str = "") -
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=120, bbox_inches="tight")
-    plt.close(fig)
     return png
 
 

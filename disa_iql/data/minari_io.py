@@ -42,13 +42,12 @@ from disa_iql.data.validate import check_contents, check_normalization
 from disa_iql.data.writer import DatasetWriter
 from disa_iql.errors import ConfigError, DatasetError, UserError, reported_errors
 from disa_iql.runinfo import code_version
+from envs.factory import ENV_SETTINGS, action_bounds
 from envs.gym_wrapper import GYM_ID, SoftSnakeGymEnv
-from envs.soft_snake import ACTION_DIMS, OBS_DIMS, SoftSnakeEnv
+from envs.soft_snake import ACTION_DIMS, OBS_DIMS
 
 #: Minari metadata entry holding our ``metadata.json`` (less the per-file array records)
 METADATA_KEY = "disa_iql"
-#: the env settings of ``metadata.json["env"]`` that are SoftSnake-v0 keyword arguments
-ENV_KEYS = ("action_mode", "goal_region", "radius_range", "max_steps")
 #: SoftSnakeEnv's defaults, for datasets whose env spec does not set them
 ENV_DEFAULTS: dict[str, Any] = {"goal_region": "full", "radius_range": [0.3, 0.8], "max_steps": 150}
 INSTALL = 'pip install -e ".[minari]"'
@@ -95,7 +94,7 @@ def _check_id(dataset_id: str) -> None:
 
 def gym_env(env: dict) -> SoftSnakeGymEnv:
     """SoftSnake-v0 made from ``metadata.json["env"]``, with its ``EnvSpec`` (kwargs) set."""
-    kwargs = {k: env[k] for k in ENV_KEYS if k in env}
+    kwargs = {k: env[k] for k in ENV_SETTINGS if k in env}
     kwargs["radius_range"] = list(kwargs.get("radius_range", ENV_DEFAULTS["radius_range"]))
     made = SoftSnakeGymEnv(**{**kwargs, "radius_range": tuple(kwargs["radius_range"])})
     made.spec = dataclasses.replace(gym.spec(GYM_ID), kwargs=kwargs)
@@ -281,7 +280,11 @@ def _import_metadata(dataset_id: str, mds: Any, ours: dict | None, mode: str) ->
         return {**{k: v for k, v in ours.items() if k not in drop}, "minari": source}
     spec = mds.env_spec
     kwargs = spec.kwargs if spec is not None else {}
-    env = {**ENV_DEFAULTS, **{k: kwargs[k] for k in ENV_KEYS if k in kwargs}, "action_mode": mode}
+    env = {
+        **ENV_DEFAULTS,
+        **{k: kwargs[k] for k in ENV_SETTINGS if k in kwargs},
+        "action_mode": mode,
+    }
     if "max_steps" not in kwargs and spec is not None and spec.max_episode_steps:
         env["max_steps"] = spec.max_episode_steps
     env["radius_range"] = list(env["radius_range"])
@@ -332,11 +335,9 @@ def import_minari(
                 raise DatasetError(f"Minari dataset {dataset_id!r} holds no episode")
             data = writer.consolidate()
             if ours is None:
-                space = SoftSnakeEnv(1, action_mode=mode).action_spec.space
                 stats = NormStats.compute(
-                    data.get("observation"), data.get(("next", "reward")),
-                    space.low[0].float(), space.high[0].float(),
-                )  # fmt: skip
+                    data.get("observation"), data.get(("next", "reward")), *action_bounds(mode)
+                )
                 metadata["normalization"] = stats.to_dict()
             metadata |= {
                 "name": writer.path.name,

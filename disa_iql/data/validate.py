@@ -30,7 +30,8 @@ from disa_iql.data.layout import (
     expected_arrays,
     key_name,
 )
-from envs.soft_snake import ACTION_DIMS, ACTION_MODES, OBS_DIMS, SoftSnakeEnv
+from envs.factory import action_bounds
+from envs.soft_snake import ACTION_DIMS, ACTION_MODES, OBS_DIMS
 
 REGENERATE = "regenerate it with `python -m disa_iql.data generate`"
 #: entries every ``metadata.json["arrays"][key]`` holds
@@ -108,8 +109,7 @@ def _env_action_bounds(file: Path, meta: dict) -> tuple[torch.Tensor, torch.Tens
             raise DatasetError(
                 f"{file}: {name} = {meta[name]}, but action mode {mode!r} has {dim}; {REGENERATE}"
             )
-    space = SoftSnakeEnv(1, action_mode=mode).action_spec.space
-    return space.low[0].double(), space.high[0].double()
+    return action_bounds(mode, torch.float64)
 
 
 def check_normalization(file: Path, meta: dict) -> None:

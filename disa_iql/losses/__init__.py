@@ -1,8 +1,8 @@
-"""Loss modules: :class:`FusedIQLLoss` (IQL, one pass), :class:`DiSAIQLLoss` and
-:class:`FusedCQLLoss` (CQL(H), batched sampled-action term)."""
+"""Loss modules: :class:`FusedIQLLoss` (IQL, one pass), :class:`DiSAIQLLoss` with its
+:class:`AlphaSchedule`, and :class:`FusedCQLLoss` (CQL(H), batched sampled-action term)."""
 
 from disa_iql.losses.cql import FusedCQLLoss
-from disa_iql.losses.disa_iql import DiSAIQLLoss
+from disa_iql.losses.disa_iql import AlphaSchedule, DiSAIQLLoss
 from disa_iql.losses.iql import FusedIQLLoss
 
-__all__ = ["DiSAIQLLoss", "FusedCQLLoss", "FusedIQLLoss"]
+__all__ = ["AlphaSchedule", "DiSAIQLLoss", "FusedCQLLoss", "FusedIQLLoss"]

@@ -23,8 +23,12 @@ class DiSAIQLLoss(FusedIQLLoss):
       :math:`\alpha_t = \alpha_0 \max(0, 1 - t / T_{max})`.
 
     The step counter ``t`` is a buffer (``schedule_step``, in ``state_dict``, so checkpoints
-    resume the schedule). It advances by one on every forward in training mode with grad
-    enabled, i.e. once per gradient step; evaluation under ``torch.no_grad()`` leaves it alone.
+    resume the schedule). Computing the loss never moves it: :class:`AlphaSchedule` steps it
+    once per gradient step, as ``SoftUpdate.step()`` does the target networks
+    (``Algorithm.update`` calls both).
+
+    The public :meth:`actor_loss`, :meth:`qvalue_loss` and :meth:`value_loss` return the
+    penalised terms (each from one fused pass); ``IQLLoss``'s own would be plain IQL.
 
     Args:
         actor_network, qvalue_network, value_network: as for IQLLoss.
@@ -91,8 +95,9 @@ class DiSAIQLLoss(FusedIQLLoss):
             count = tensordict.get(self.tensor_keys.visit_count, None)
             if count is None:
                 raise KeyError(
-                    f"penalty {type(self.penalty).__name__} needs visitation counts at key "
-                    f"{self.tensor_keys.visit_count!r}: add VisitCountTransform to the buffer"
+                    f"penalty {type(self.penalty).__name__} needs visitation counts N(s, a) "
+                    f"at key {self.tensor_keys.visit_count!r}: the training app stores them; "
+                    "with a buffer of your own, add disa_iql.counts.VisitCountTransform"
                 )
             count = count.reshape(next_value.shape)
         inputs = PenaltyInputs(count=count, next_value=next_value, next_value_grad=next_value_grad)
@@ -114,6 +119,29 @@ class DiSAIQLLoss(FusedIQLLoss):
         else:
             out.set("penalty", shift.mean())
             out.set("alpha", torch.tensor(self.alpha))
-        if self.training and torch.is_grad_enabled():
-            self.schedule_step += 1
         return out
+
+    def _term(self, tensordict: TensorDictBase, key: str) -> tuple[Tensor, dict]:
+        return self.forward(tensordict).get(key), {}
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """DiSA's actor loss (advantage A - P), as ``(loss, {})``."""
+        return self._term(tensordict, "loss_actor")
+
+    def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """DiSA's Q loss (target r + gamma (1 - d) (V(s') - P)), as ``(loss, {})``."""
+        return self._term(tensordict, "loss_qvalue")
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """IQL's expectile V loss (the penalty does not enter it), as ``(loss, {})``."""
+        return self._term(tensordict, "loss_value")
+
+
+class AlphaSchedule:
+    """Advances a :class:`DiSAIQLLoss`'s alpha_t by one gradient step per :meth:`step`."""
+
+    def __init__(self, loss: DiSAIQLLoss) -> None:
+        self.loss = loss
+
+    def step(self) -> None:
+        self.loss.schedule_step += 1

@@ -4,14 +4,32 @@ A penalty returns the *shape* ``P(s, a) / alpha_t`` for every sample of a batch;
 multiplies it by the annealed ``alpha_t`` and detaches it. ``alpha_0`` lives on the penalty
 because every kind has its own units (reward units for ``count``, value units for the
 divergence kinds).
+
+Each kind is a :class:`Penalty` subclass with a ``Config`` dataclass (a
+:class:`PenaltyConfig`): the dataclass holds the hyperparameters and their defaults (written
+once), and is the Hydra schema of ``penalty=<name>``. ``Penalty(**overrides)`` starts from the
+defaults, ``Penalty(config)`` takes a whole config.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from torch import Tensor, nn
+
+from disa_iql.validation import NON_NEGATIVE, POSITIVE, Bound, bounds_of
+
+
+@dataclass
+class PenaltyConfig:
+    """``name`` selects the registered penalty; the other fields are its hyperparameters."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {"alpha_0": NON_NEGATIVE}
+
+    name: str = "???"
+    alpha_0: float = 0.1  # initial weight alpha_0 (units: the penalty kind's)
 
 
 @dataclass
@@ -31,20 +49,29 @@ class PenaltyInputs:
 
 
 class Penalty(nn.Module):
-    """Base class: subclass, set the class flags and implement :meth:`forward`.
+    """Base class: subclass, set ``Config`` and the class flags, implement :meth:`forward`.
 
     Args:
-        alpha_0: initial penalty weight; the loss anneals it linearly to 0.
+        config: the hyperparameters (default: ``Config()``).
+        **overrides: fields of ``config`` to replace, e.g. ``CountPenalty(alpha_0=0.3)``.
     """
 
+    Config: ClassVar[type[PenaltyConfig]] = PenaltyConfig
     requires_count: ClassVar[bool] = True
     requires_value_grad: ClassVar[bool] = False
 
-    def __init__(self, alpha_0: float) -> None:
+    def __init__(self, config: PenaltyConfig | None = None, **overrides: Any) -> None:
         super().__init__()
-        if alpha_0 < 0:
-            raise ValueError(f"alpha_0 must be >= 0, got {alpha_0}")
-        self.alpha_0 = float(alpha_0)
+        config = dataclasses.replace(config or self.Config(), **overrides)
+        for key, bound in bounds_of(type(config)).items():
+            if not bound.holds(getattr(config, key)):
+                raise ValueError(f"{key} must be {bound}, got {getattr(config, key)}")
+        self.config = config
+
+    @property
+    def alpha_0(self) -> float:
+        """Initial weight alpha_0; the loss anneals it linearly to 0."""
+        return float(self.config.alpha_0)
 
     def forward(self, inputs: PenaltyInputs) -> Tensor:
         """Return ``P / alpha_t`` with shape ``[B]``."""
@@ -54,31 +81,46 @@ class Penalty(nn.Module):
     def clamped_count(inputs: PenaltyInputs) -> Tensor:
         """N(s, a) clamped to ``>= 1`` (unseen or missing bins count as one visit)."""
         if inputs.count is None:
-            raise ValueError("this penalty needs visitation counts: add VisitCountTransform")
+            raise ValueError(
+                "this penalty needs visitation counts N(s, a): the training app stores them "
+                "in a `visit_count` column; with a buffer of your own, add "
+                "disa_iql.counts.VisitCountTransform"
+            )
         return inputs.count.clamp_min(1.0)
+
+
+@dataclass
+class RadiusPenaltyConfig(PenaltyConfig):
+    """Fields of the penalties in value units with an uncertainty-radius scale ``c``
+    (tv, kl, chi2, wasserstein): ``alpha_0`` is dimensionless."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {"c": NON_NEGATIVE}
+
+    alpha_0: float = 1.0
+    c: float = 0.1
+
+
+@dataclass
+class DivergenceDualConfig(RadiusPenaltyConfig):
+    """Shared fields of the KL and chi-square duals (``rho_max``: largest radius)."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {"rho_max": POSITIVE}
+
+    rho_max: float = 1.0
 
 
 class DivergenceDualPenalty(Penalty):
     """First-order dual of a divergence ball around the sampled next state, in value units.
 
     P / alpha_t = sqrt(radius_factor * rho(N)) std_batch V(s'), rho(N) = min(rho_max, c / N);
-    subclasses set ``radius_factor`` (2 for KL, 1 for chi-square).
-
-    Args:
-        alpha_0: initial weight (dimensionless; P is in value units).
-        c: radius scale.
-        rho_max: largest radius.
+    subclasses set ``radius_factor`` (2 for KL, 1 for chi-square) and ``Config``.
     """
 
     radius_factor: ClassVar[float] = 1.0
 
-    def __init__(self, alpha_0: float = 1.0, c: float = 0.1, rho_max: float = 1.0) -> None:
-        super().__init__(alpha_0)
-        self.c = c
-        self.rho_max = rho_max
-
     def forward(self, inputs: PenaltyInputs) -> Tensor:
-        rho = inverse_power_radius(self.clamped_count(inputs), self.c, 1.0, self.rho_max)
+        c, rho_max = self.config.c, self.config.rho_max
+        rho = inverse_power_radius(self.clamped_count(inputs), c, 1.0, rho_max)
         return (self.radius_factor * rho).sqrt() * batch_std(inputs.next_value)
 
 
@@ -93,9 +135,12 @@ def batch_std(values: Tensor) -> Tensor:
 
 
 __all__ = [
+    "DivergenceDualConfig",
     "DivergenceDualPenalty",
     "Penalty",
+    "PenaltyConfig",
     "PenaltyInputs",
+    "RadiusPenaltyConfig",
     "batch_std",
     "inverse_power_radius",
 ]

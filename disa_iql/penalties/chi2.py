@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-from disa_iql.penalties.base import DivergenceDualPenalty
+from dataclasses import dataclass
+
+from disa_iql.penalties.base import DivergenceDualConfig, DivergenceDualPenalty
 from disa_iql.penalties.registry import register_penalty
 
 
-@register_penalty("chi2")
+@dataclass
+class Chi2PenaltyConfig(DivergenceDualConfig):
+    name: str = "chi2"
+
+
+@register_penalty
 class Chi2Penalty(DivergenceDualPenalty):
     """P / alpha_t = sqrt(rho_chi(N)) std_batch V(s'), rho_chi = min(rho_max, c / N)."""
 
+    Config = Chi2PenaltyConfig
     radius_factor = 1.0

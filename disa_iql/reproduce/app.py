@@ -14,6 +14,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from disa_iql.algorithms import ALGORITHMS
 from disa_iql.errors import reported_errors
 from disa_iql.reproduce import baselines
 from disa_iql.reproduce.collect import Cell, collect
@@ -21,12 +22,12 @@ from disa_iql.reproduce.config import What  # (importing registers the schemas)
 from disa_iql.reproduce.grid import (
     SHIPPED_CHECKPOINT,
     ReproduceError,
+    algo_name,
     ensure_datasets,
     run_command,
     sweep_dir,
-    training_command,
+    training_commands,
 )
-from disa_iql.reproduce.paper import ALGO_LABELS
 from disa_iql.reproduce.report import (
     ReportContext,
     header,
@@ -36,17 +37,6 @@ from disa_iql.reproduce.report import (
 )
 from disa_iql.runinfo import write_json
 from disa_iql.train.app import CONFIG_DIR
-
-ALGO_DIR = Path(CONFIG_DIR) / "algo"
-
-
-def algo_name(config: str) -> str:
-    """The registry name (``name`` key) of the algo config ``conf/algo/<config>.yaml``."""
-    path = ALGO_DIR / f"{config}.yaml"
-    if not path.exists():
-        known = sorted(p.stem for p in ALGO_DIR.glob("*.yaml"))
-        raise ReproduceError(f"profile.algos: no algo config {config!r}; choose from {known}")
-    return str(OmegaConf.load(path)["name"])
 
 
 def write_wall_time(timing_file: Path, command: str, t0: float) -> None:
@@ -87,8 +77,9 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
                             seeds=seeds)  # fmt: skip
                 launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
                 try:
-                    run_command(training_command(*launch, **grid, sweep_path=where,
-                                                 overrides=v.overrides))  # fmt: skip
+                    for job in training_commands(*launch, **grid, sweep_path=where,
+                                                 overrides=v.overrides):  # fmt: skip
+                        run_command(job)
                 except ReproduceError as error:
                     print(f"variant {algo} / {v.label} failed: {error}; going on")
         write_wall_time(timing_file, command, t0)
@@ -112,10 +103,10 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     profile = cfg.profile
     ablation = cfg.what == What.ablation
     tasks = [profile.ablation_task] if ablation else list(profile.tasks)
-    algos = ["disa_iql"] if ablation else list(profile.algos)
+    algos = [profile.ablation_algo] if ablation else list(profile.algos)
     penalties = list(profile.ablation_penalties) if ablation else [profile.penalty]
     seeds = list(profile.ablation_seeds if ablation else profile.seeds)
-    names = sorted({algo_name(a) for a in algos}, key=list(ALGO_LABELS).index)  # paper's order
+    names = sorted({algo_name(a) for a in algos}, key=list(ALGORITHMS).index)  # registry order
     sweep = sweep_dir(cfg.runs_dir, profile)
     timing_file = sweep / f"wall_time_{cfg.what.name}.json"
     if not cfg.report_only:
@@ -124,7 +115,9 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         t0 = time.perf_counter()
         try:
             grid = dict(tasks=tasks, algos=algos, penalties=penalties, seeds=seeds)
-            run_command(training_command(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs, **grid))
+            for job in training_commands(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs,
+                                         **grid):  # fmt: skip
+                run_command(job)
         except ReproduceError as error:  # report what finished, then fail
             print(f"training failed: {error}; writing the report of the finished runs")
         write_wall_time(timing_file, command, t0)
@@ -134,7 +127,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     ctx = ReportContext(config, command, seeds, sweep, grid_timing)
     out = Path(profile.results_dir).resolve()
     if ablation:
-        cells = [Cell(tasks[0], "disa_iql", p) for p in penalties]
+        cells = [Cell(tasks[0], algo_name(profile.ablation_algo), p) for p in penalties]
         found = collect(sweep, cells, seeds)
         report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples)
     else:

@@ -10,19 +10,20 @@ from typing import Any
 
 import numpy as np
 
-from disa_iql.train.config import run_name
+from disa_iql.algorithms import run_tag
 
 
 @dataclass(frozen=True)
 class Cell:
-    """One column of a table in one setting: an algorithm (and DiSA-IQL's penalty) on a task."""
+    """One column of a table in one setting: an algorithm (with its penalty, for a penalised
+    one) on a task."""
 
     task: str
     algo: str  # the algorithm's registry name (``algo.name``), e.g. ``cql`` for ``cql_fast``
-    penalty: str
+    penalty: str  # ignored for algorithms without a penalty
 
     def run_dir(self, sweep_dir: Path, seed: int) -> Path:
-        return sweep_dir / self.task / f"{run_name(self.algo, self.penalty)}_seed{seed}"
+        return sweep_dir / self.task / f"{run_tag(self.algo, self.penalty)}_seed{seed}"
 
 
 @dataclass

@@ -29,10 +29,11 @@ class ProfileConfig:
     seeds: list[int] = MISSING
     algos: list[str] = MISSING  # configs of conf/algo, one per table column
     tasks: list[str] = field(default_factory=lambda: ["in_dist", "ood"])
-    penalty: str = "count"  # DiSA-IQL's penalty in the tables (the paper's choice)
+    penalty: str = "count"  # the penalised algorithms' penalty in the tables (the paper's)
     results_dir: str = "results"
     logger: str = "wandb_offline"  # a config of conf/logger
     train_overrides: list[str] = field(default_factory=list)  # appended to every training job
+    ablation_algo: str = "disa_iql"  # a penalised algorithm: what=ablation sweeps its penalty
     ablation_task: str = "ood"
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))
     ablation_seeds: list[int] = MISSING
@@ -43,13 +44,13 @@ class ProfileConfig:
 class ReproduceConfig:
     profile: ProfileConfig = MISSING
     what: What = What.tables
-    runs_dir: str = "multirun/train"
-    behavior_checkpoint: str | None = None
+    runs_dir: str = "multirun/train"  # the grid's sweep dir is <runs_dir>/<profile.experiment>
+    behavior_checkpoint: str | None = None  # None: the checkpoint shipped in the repository
     launcher: str = "parallel"  # a conf/hydra/launcher config: parallel, submitit, slurm, ray_local
-    n_jobs: int = -1
-    report_only: bool = False
+    n_jobs: int = -1  # parallel (joblib) jobs; -1: one per CPU core
+    report_only: bool = False  # skip steps 1 and 2: rebuild the report from finished runs
     bootstrap_samples: int = 10_000
-    trajectory_episodes: int = 12
+    trajectory_episodes: int = 12  # episodes per panel of the trajectory figure
 
 
 def register_reproduce_configs() -> None:

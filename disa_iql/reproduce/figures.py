@@ -4,35 +4,30 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Wedge
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Wedge  # noqa: E402
-
-from disa_iql.evaluate import evaluation_goals  # noqa: E402
-from disa_iql.reproduce.collect import CellRuns, load_trajectories  # noqa: E402
-from disa_iql.reproduce.paper import ALGO_LABELS  # noqa: E402
-from disa_iql.reproduce.stats import Estimate  # noqa: E402
-from envs.goals import GOAL_REGIONS  # noqa: E402
-from envs.render import draw_rollout, outcome_legend  # noqa: E402
+from disa_iql.algorithms import algo_label, algorithm_spec
+from disa_iql.evaluate import evaluation_goals
+from disa_iql.reproduce.collect import CellRuns, load_trajectories
+from disa_iql.reproduce.stats import Estimate
+from envs.goals import GOAL_REGIONS
+from envs.render import draw_rollout, outcome_legend
 
 #: training-data goal region of each task (DESIGN.md 3)
 TASK_REGIONS = {"in_dist": "full", "ood": "left"}
 TASK_LABELS = {"in_dist": "in-distribution", "ood": "out-of-distribution"}
-ALGO_COLORS = {"bc": "tab:blue", "cql": "tab:orange", "iql": "tab:green", "disa_iql": "tab:red"}
 CURVES = (
     ("eval_success_rate", "success rate (%)", 100.0),
     ("eval_average_return", "average return", 1.0),
 )
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -41,7 +36,8 @@ def plot_goal_regions(path: Path, tasks: list[str], n_goals: int,
     """Per task: the goal region of its training data (shaded) and the ``n_goals`` fixed
     evaluation goals, marked seen (inside the data's region) or unseen."""
     goals = evaluation_goals(n_goals).numpy()
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.6 * len(tasks), 4.6), squeeze=False)
+    fig = Figure(figsize=(4.6 * len(tasks), 4.6))
+    axes = fig.subplots(1, len(tasks), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         start, width = GOAL_REGIONS[TASK_REGIONS[task]]
         ax.add_patch(Wedge((0, 0), radius_range[1], np.degrees(start), np.degrees(start + width),
@@ -62,7 +58,8 @@ def plot_goal_regions(path: Path, tasks: list[str], n_goals: int,
 def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path:
     """Periodic evaluations against gradient steps: mean over seeds, band = min to max."""
     tasks = list(by_task)
-    fig, axes = plt.subplots(len(tasks), len(CURVES), figsize=(10, 3.6 * len(tasks)), squeeze=False)
+    fig = Figure(figsize=(10, 3.6 * len(tasks)))
+    axes = fig.subplots(len(tasks), len(CURVES), squeeze=False)
     for row, task in zip(axes, tasks, strict=True):
         for ax, (key, label, scale) in zip(row, CURVES, strict=True):
             for cell_runs in by_task[task]:
@@ -73,8 +70,8 @@ def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path
                 steps = np.array([p["step"] for p in curves[0][:n]])
                 values = np.array([[p[key] * scale for p in c[:n]] for c in curves])
                 algo = cell_runs.cell.algo
-                color = ALGO_COLORS.get(algo)
-                ax.plot(steps, values.mean(0), label=ALGO_LABELS[algo], color=color)
+                color = algorithm_spec(algo).color
+                ax.plot(steps, values.mean(0), label=algo_label(algo), color=color)
                 ax.fill_between(steps, values.min(0), values.max(0), alpha=0.2, color=color)
             ax.set(xlabel="gradient step", ylabel=label, title=f"{TASK_LABELS.get(task, task)}")
             ax.grid(alpha=0.3)
@@ -89,11 +86,11 @@ def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes
     (solid path and filled circle: reached; dashed and hollow: missed)."""
     tasks = list(by_task)
     n_cols = max(len(v) for v in by_task.values())
-    fig, axes = plt.subplots(len(tasks), n_cols, figsize=(3.4 * n_cols, 3.5 * len(tasks)),
-                             squeeze=False)  # fmt: skip
+    fig = Figure(figsize=(3.4 * n_cols, 3.5 * len(tasks)))
+    axes = fig.subplots(len(tasks), n_cols, squeeze=False)
     for row, task in zip(axes, tasks, strict=True):
         for ax, cell_runs in zip(row, by_task[task], strict=False):
-            name = f"{ALGO_LABELS[cell_runs.cell.algo]}, {TASK_LABELS.get(task, task)}"
+            name = f"{algo_label(cell_runs.cell.algo)}, {TASK_LABELS.get(task, task)}"
             if not cell_runs.runs:
                 ax.set_title(f"{name}: no finished run")
                 continue
@@ -116,7 +113,8 @@ def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes
 def plot_ablation(path: Path, labels: list[str], groups: dict[str, list[Estimate | None]],
                   ylabel: str, title: str) -> Path:  # fmt: skip
     """Grouped bars: one group per penalty, one bar per entry of ``groups`` (mean, 95% CI)."""
-    fig, ax = plt.subplots(figsize=(1.4 * len(labels) + 2, 4))
+    fig = Figure(figsize=(1.4 * len(labels) + 2, 4))
+    ax = fig.subplots()
     width = 0.8 / len(groups)
     x = np.arange(len(labels))
     for k, (name, estimates) in enumerate(groups.items()):

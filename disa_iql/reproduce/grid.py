@@ -1,4 +1,4 @@
-"""Steps 1 and 2 of a reproduction: the profile's datasets and one training multirun.
+"""Steps 1 and 2 of a reproduction: the profile's datasets and the training multiruns.
 
 Both run as child processes of the ordinary CLIs (``python -m disa_iql.data generate`` and
 ``python -m disa_iql.train -m ...``), whose command lines are printed, so any step can be rerun
@@ -12,13 +12,18 @@ import shlex
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
+from omegaconf import OmegaConf
+
+from disa_iql.algorithms import ALGORITHMS, algorithm_spec
 from disa_iql.behavior.checkpoint import WEIGHTS, checkpoint_sha256
 from disa_iql.errors import UserError
 from disa_iql.reproduce.config import ProfileConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_CHECKPOINT = REPO_ROOT / "checkpoints" / "behavior"
+ALGO_DIR = REPO_ROOT / "conf" / "algo"  # YAML variants of the registered algorithms
 
 
 class ReproduceError(UserError, RuntimeError):
@@ -96,27 +101,63 @@ def sweep_dir(runs_dir: str | Path, profile: ProfileConfig) -> Path:
 
 def training_command(
     profile: ProfileConfig, runs_dir: str | Path, launcher: str, n_jobs: int, *, tasks: list[str],
-    algos: list[str], penalties: list[str], seeds: list[int], sweep_path: Path | None = None,
-    overrides: tuple[str, ...] = (),
+    algos: list[str], penalties: list[str] | None, seeds: list[int],
+    sweep_path: Path | None = None, overrides: tuple[str, ...] = (),
 ) -> list[str]:  # fmt: skip
-    """One ``python -m disa_iql.train -m`` call over tasks x algos x penalties x seeds.
+    """One ``python -m disa_iql.train -m`` call over tasks x algos (x penalties) x seeds.
 
-    The first swept key varies slowest: ``algos`` first, so its first entries (the longest
-    jobs in the profiles) start first. ``launcher`` is a ``hydra/launcher`` config; ``n_jobs``
-    applies to ``parallel`` (joblib) only. ``sweep_path`` replaces the grid's sweep dir and
-    ``overrides`` are appended after the profile's (a variant of the baseline ablation).
+    ``penalties`` is swept for penalised algorithms only (``None``: the others; see
+    :func:`training_commands`). The first swept key varies slowest: ``algos`` first, so its
+    first entries (the longest jobs in the profiles) start first. ``launcher`` is a
+    ``hydra/launcher`` config; ``n_jobs`` applies to ``parallel`` (joblib) only.
+    ``sweep_path`` replaces the grid's sweep dir and ``overrides`` are appended after the
+    profile's (a variant of the baseline ablation).
     """
     parallel = [f"hydra.launcher.n_jobs={n_jobs}"] if launcher == "parallel" else []
 
     def sweep(values: list) -> str:
         return ",".join(str(v) for v in values)
 
+    penalty = [] if penalties is None else [f"penalty={sweep(penalties)}"]
     return [
         sys.executable, "-m", "disa_iql.train", "-m",
-        f"algo={sweep(algos)}", f"penalty={sweep(penalties)}", f"task={sweep(tasks)}",
+        f"algo={sweep(algos)}", *penalty, f"task={sweep(tasks)}",
         f"seed={sweep(seeds)}", f"experiment={profile.experiment}",
         f"data_dir={Path(profile.data_dir).resolve()}", f"logger={profile.logger}",
         f"hydra.sweep.dir={sweep_path or sweep_dir(runs_dir, profile)}",
         f"hydra/launcher={launcher}",
         *parallel, *profile.train_overrides, *overrides,
     ]  # fmt: skip
+
+
+def training_commands(
+    profile: ProfileConfig, runs_dir: str | Path, launcher: str, n_jobs: int, *, algos: list[str],
+    penalties: list[str], **grid: Any,
+) -> list[list[str]]:  # fmt: skip
+    """The grid's training multiruns: one over the algorithms without a penalty, one over the
+    penalised ones x ``penalties`` (``penalty=`` only exists for the latter); empty groups
+    are left out. ``algos`` are ``algo`` config names (``cql_fast`` included)."""
+    penalised = [a for a in algos if algorithm_spec(algo_name(a)).penalised]
+    plain = [a for a in algos if a not in penalised]
+    groups = [(plain, None), (penalised, penalties)]
+    launch = (profile, runs_dir, launcher, n_jobs)
+    return [training_command(*launch, algos=group, penalties=p, **grid)
+            for group, p in groups if group]  # fmt: skip
+
+
+def algo_name(config: str) -> str:
+    """The registry name of the algo config ``config``: a registered algorithm, or a YAML
+    variant ``conf/algo/<config>.yaml`` (its ``name``, else that of the config it extends)."""
+    if config in ALGORITHMS:
+        return config
+    path = ALGO_DIR / f"{config}.yaml"
+    if not path.exists():
+        known = sorted([*ALGORITHMS, *(p.stem for p in ALGO_DIR.glob("*.yaml"))])
+        raise ReproduceError(f"profile.algos: no algo config {config!r}; choose from {known}")
+    node = OmegaConf.load(path)
+    if "name" in node:
+        return str(node["name"])
+    parents = [d for d in node.get("defaults", []) if isinstance(d, str) and d != "_self_"]
+    if not parents:
+        raise ReproduceError(f"{path} names no algorithm: set `name` or extend one in `defaults`")
+    return algo_name(parents[0])

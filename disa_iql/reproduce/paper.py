@@ -1,9 +1,8 @@
-"""The paper's Tables I and II (DESIGN.md 5; 500 test goals each)."""
+"""The paper's Tables I and II (DESIGN.md 5; 500 test goals each). Column labels are the
+algorithms' own (``AlgorithmSpec.label``)."""
 
 from __future__ import annotations
 
-#: display names of the table columns, by registry name
-ALGO_LABELS = {"bc": "BC", "cql": "CQL", "iql": "IQL", "disa_iql": "DiSA-IQL"}
 #: the table rows: metric key of ``evaluate_policy``, label, scale for display, decimals
 METRICS = (
     ("success_rate", "success rate (%)", 100.0, 1),

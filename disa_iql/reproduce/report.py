@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from disa_iql.algorithms import algo_label
 from disa_iql.reproduce.collect import CellRuns
 from disa_iql.reproduce.figures import (
     plot_ablation,
@@ -20,7 +21,7 @@ from disa_iql.reproduce.figures import (
     plot_training_curves,
     plot_trajectories,
 )
-from disa_iql.reproduce.paper import ALGO_LABELS, PAPER
+from disa_iql.reproduce.paper import PAPER
 from disa_iql.reproduce.stats import Estimate
 from disa_iql.reproduce.tables import (
     Table,
@@ -112,7 +113,7 @@ def learner_setup(cells: list[CellRuns]) -> str:
                                f"time limits {p['time_limit']}")  # fmt: skip
     if not heads:
         return ""
-    names = ", ".join(f"{ALGO_LABELS.get(a, a)} {'/'.join(sorted(h))}" for a, h in heads.items())
+    names = ", ".join(f"{algo_label(a)} {'/'.join(sorted(h))}" for a, h in heads.items())
     return f"policy heads {names}; " + ("; ".join(sorted(preprocess)) or "preprocessing unknown")
 
 
@@ -157,7 +158,7 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
         return [f"No paper values to compare with for task {task!r}."]
 
     def names(order: list[str]) -> str:
-        return " > ".join(ALGO_LABELS[a] for a in order)
+        return " > ".join(algo_label(a) for a in order)
 
     lines, reproduced, separated, pairs = [], 0, 0, 0
     paper_order, our_order = _order(paper), _order({k: ours[k].mean for k in paper})
@@ -180,9 +181,9 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
                 verdict = f"reproduced ({values}, CIs {'separate' if apart else overlap})"
             else:
                 verdict = f"**not reproduced** ({values}, CIs {'separate' if apart else 'overlap'})"
-            lines.append(f"{ALGO_LABELS[a]} above {ALGO_LABELS[b]} "
+            lines.append(f"{algo_label(a)} above {algo_label(b)} "
                          f"(paper {paper[a]:.1f} vs {paper[b]:.1f} %): {verdict}.")  # fmt: skip
-    gaps = ", ".join(f"{ALGO_LABELS[a]} {ours[a].mean - paper[a]:+.1f}" for a in paper_order)
+    gaps = ", ".join(f"{algo_label(a)} {ours[a].mean - paper[a]:+.1f}" for a in paper_order)
     lines.append(f"Our success rate minus the paper's, in points: {gaps}.")
     summary = (f"**{reproduced} of the paper's {pairs} pairwise success-rate orderings "
                f"reproduced**, {separated} of them with separated 95% CIs.")  # fmt: skip
@@ -196,7 +197,7 @@ def half_reading(cells: list[CellRuns], samples: int) -> list[str]:
         seen = estimate(c, "left_success_rate", 100.0, samples)
         unseen = estimate(c, "right_success_rate", 100.0, samples)
         if seen is not None and unseen is not None:
-            lines.append(f"{ALGO_LABELS[c.cell.algo]}: {seen.mean:.1f} % on the seen half, "
+            lines.append(f"{algo_label(c.cell.algo)}: {seen.mean:.1f} % on the seen half, "
                          f"{unseen.mean:.1f} % on the unseen half "
                          f"(gap {seen.mean - unseen.mean:+.1f} points).")  # fmt: skip
     return lines
@@ -344,7 +345,7 @@ def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples
     best = max((i for i in range(len(cells)) if est[metrics[0][1]][i] is not None),
                key=lambda i: est[metrics[0][1]][i].mean, default=None)  # fmt: skip
     lines += ["Every penalty kind of the registry (`none`: alpha = 0, i.e. IQL through the DiSA "
-              "code path), each with its own alpha_0 from `conf/penalty`.", "",
+              "code path), each with its own alpha_0 (its `Config` in `disa_iql/penalties/`).", "",
               "\n".join(rows), ""]  # fmt: skip
     if best is not None:
         b = est[metrics[0][1]][best]

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from disa_iql.algorithms import algo_label
 from disa_iql.reproduce.collect import CellRuns
-from disa_iql.reproduce.paper import ALGO_LABELS, METRICS, PAPER, TABLE_TITLES
+from disa_iql.reproduce.paper import METRICS, PAPER, TABLE_TITLES
 from disa_iql.reproduce.stats import Estimate, bootstrap_ci
 
 #: OOD halves: metric-key prefix of ``evaluate_policy(per_half=True)`` and label
@@ -43,7 +44,7 @@ def paper_table(task: str, columns: list[CellRuns], samples: int) -> Table:
             [PAPER.get(task, {}).get(c.cell.algo, {}).get(key) for c in columns], decimals)
         for key, label, scale, decimals in METRICS
     ]  # fmt: skip
-    return Table(TABLE_TITLES.get(task, task), [ALGO_LABELS[c.cell.algo] for c in columns], rows)
+    return Table(TABLE_TITLES.get(task, task), [algo_label(c.cell.algo) for c in columns], rows)
 
 
 def half_table(columns: list[CellRuns], samples: int) -> Table:
@@ -55,7 +56,7 @@ def half_table(columns: list[CellRuns], samples: int) -> Table:
         for prefix, half in HALVES
     ]  # fmt: skip
     title = "Table II by half: seen (left, in the data) and unseen (right) goals"
-    return Table(title, [ALGO_LABELS[c.cell.algo] for c in columns], rows)
+    return Table(title, [algo_label(c.cell.algo) for c in columns], rows)
 
 
 def format_estimate(e: Estimate | None, decimals: int, latex: bool = False) -> str:

@@ -2,5 +2,6 @@
 
 Modules: ``config`` (structured configs, validation), ``checkpoint`` (atomic, weights-only
 checkpoints and RNG state), ``loop`` (the training loop shared by every algorithm), ``app``
-(run setup and the Hydra entry point), ``summary_callback`` (multirun summary table).
+(run setup and the Hydra entry point), ``summary_callback`` (multirun summary table),
+``evaluate`` (the CLI evaluating a checkpoint, ``disa-evaluate``).
 """

@@ -5,14 +5,14 @@ restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and write
 
     run_dir/config.yaml, config.json      resolved config
     run_dir/code_version.json
-    run_dir/metrics.csv, metrics.json     one row per log / evaluation step
+    run_dir/metrics.csv, metrics.json     one row per log / evaluation step (the plain copy)
     run_dir/checkpoints/latest.pt         weights-only, atomic, SHA-256 sidecar (checkpoint.py)
     run_dir/checkpoints/previous.pt       the checkpoint before, for a damaged latest.pt
     run_dir/.lock                         while a run writes the directory (lock.py)
     run_dir/eval/                         final evaluation: metrics.json, trajectories.npz/.png
     run_dir/curves.png                    periodic evaluations against steps
     run_dir/results.json                  final metrics, losses, timings
-    run_dir/torchrl_csv/, run_dir/wandb/  TorchRL CSV logger and offline wandb run
+    run_dir/wandb/                        offline wandb run (unless logger.wandb=disabled)
 """
 
 from __future__ import annotations
@@ -30,10 +30,9 @@ from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.data import ReplayBuffer
 from torchrl.record.loggers import Logger
-from torchrl.record.loggers.csv import CSVLogger
 from torchrl.record.loggers.wandb import WandbLogger
 
-from disa_iql.algorithms import Algorithm
+from disa_iql.algorithms import Algorithm, run_tag
 from disa_iql.counts import VisitationCounter
 from disa_iql.data import OfflineDataset, Preprocess, open_dataset
 from disa_iql.data.validate import read_metadata
@@ -56,7 +55,7 @@ from disa_iql.train.config import (
     apply_experiment_learning_rate,
     check_dataset_matches,
     resolve_device,
-    run_name,
+    upgrade_config,
     validate,
 )
 from disa_iql.train.figures import plot_training_curves
@@ -77,8 +76,9 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _identity(config: dict[str, Any]) -> dict[str, Any]:
-    """The config keys that define a run (runtime keys such as ``device`` excluded)."""
-    flat = _flatten(config)
+    """The config keys that define a run (runtime keys such as ``device`` excluded), in
+    today's layout (:func:`upgrade_config`: runs recorded before ``algo.penalty`` match)."""
+    flat = _flatten(upgrade_config(config))
     return {k: v for k, v in flat.items() if not any(k.startswith(r) for r in RUNTIME_KEYS)}
 
 
@@ -154,15 +154,15 @@ def make_buffer(
 
     Only the keys the loss and the preprocessing transforms read are kept (less to index per
     sample and to copy to a GPU).
-    When the algorithm's penalty needs N(s, a), the counts are computed once per transition
-    (fitted on the dataset) and stored as a ``visit_count`` [N, 1] column.
+    When the loss reads ``visit_count`` (a penalty that needs N(s, a)), the counts are
+    computed once per transition (fitted on the dataset) and stored as a ``visit_count``
+    [N, 1] column.
     """
     preprocess = Preprocess.from_config(cfg.preprocess)
     transform = ds.normalizer(preprocess)
     keys = [*algo.loss.in_keys, *(key for part in transform for key in part.in_keys)]
     data, info = ds.data.select(*keys, strict=False), {}
-    penalty = getattr(algo.loss, "penalty", None)
-    if penalty is not None and penalty.requires_count:
+    if "visit_count" in algo.loss.in_keys:
         c = cfg.counts
         counter = VisitationCounter(c.num_tables, target_median=c.target_median, seed=c.seed)
         obs, act = data["observation"], data["action"]
@@ -176,8 +176,9 @@ def make_buffer(
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
-    """TorchRL CSV logger (always) and wandb unless ``logger.wandb=disabled``."""
-    loggers: list[Logger] = [CSVLogger(exp_name="torchrl_csv", log_dir=str(run_dir))]
+    """The TorchRL loggers beside the plain ``metrics.csv``/``metrics.json`` copy: wandb
+    unless ``logger.wandb=disabled``."""
+    loggers: list[Logger] = []
     mode = config["logger"]["wandb"]
     if mode != "disabled":
         loggers.append(
@@ -240,7 +241,8 @@ def _train(
         start, table.rows = int(state["step"]), list(state["metrics"])
         print(f"resuming {run_dir} from step {start}")
 
-    name = f"{cfg.task.name}_{run_name(cfg.algo.name, cfg.penalty.name)}_seed{cfg.seed}"
+    penalty = config["algo"].get("penalty", {}).get("name")
+    name = f"{cfg.task.name}_{run_tag(cfg.algo.name, penalty)}_seed{cfg.seed}"
     loggers = make_loggers(cfg, run_dir, name, config)
     policy = env_policy(algo, meta, device)
     task, exp = cfg.task, cfg.experiment
@@ -285,7 +287,7 @@ def _train(
         "run": name,
         "task": task.name,
         "algo": cfg.algo.name,
-        "penalty": cfg.penalty.name if cfg.algo.name == "disa_iql" else None,
+        "penalty": penalty,
         "seed": cfg.seed,
         "policy_head": cfg.algo.policy_head.name,
         "preprocess": Preprocess.from_config(cfg.preprocess).to_dict(),

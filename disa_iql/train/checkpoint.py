@@ -10,7 +10,8 @@ evaluation policy (head and observation standardisation included).
 
 Checkpoints of format ``disa-iql-train-v1`` (before policy heads and preprocessing choices)
 load as what they were: a ``tanh_normal`` actor on raw observations, min-max rewards and
-bootstrapped time limits (:func:`upgrade_state`).
+bootstrapped time limits (:func:`upgrade_state`); configs of the layout before
+``algo.penalty`` are read in today's (:func:`~disa_iql.train.config.upgrade_config`).
 
 Every checkpoint has a SHA-256 sidecar (``latest.pt.sha256``, ``sha256sum`` format), checked on
 every load: a mismatch or an unreadable file is a :class:`CheckpointError` naming the file.
@@ -35,11 +36,12 @@ from typing import Any
 import torch
 
 from disa_iql.algorithms import Algorithm, make_algorithm
-from disa_iql.behavior.checkpoint import UnitActionPolicy
 from disa_iql.data.normalize import NormStats
 from disa_iql.data.preprocess import Preprocess, observation_norm
 from disa_iql.errors import CheckpointError
+from disa_iql.policy import UnitActionPolicy
 from disa_iql.runinfo import replace_atomically, temporary_path
+from disa_iql.train.config import upgrade_config
 
 FORMAT = "disa-iql-train-v2"
 V1_FORMAT = "disa-iql-train-v1"
@@ -271,7 +273,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         )
     if missing := sorted(KEYS - state.keys()):
         raise CheckpointError(f"{path} is incomplete (no {', '.join(missing)}); retrain it")
-    return upgrade_state(state)
+    return upgraded(upgrade_state(state))
 
 
 def checkpoints_in(directory: Path) -> list[Path]:
@@ -315,11 +317,17 @@ def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
     return {**state, "format": FORMAT}
 
 
+def upgraded(state: dict[str, Any]) -> dict[str, Any]:
+    """``state`` with its config in today's layout (:func:`upgrade_config`: the penalty in
+    ``algo``); the saved weights are unchanged."""
+    meta = {**state["meta"], "config": upgrade_config(state["meta"]["config"])}
+    return {**state, "meta": meta}
+
+
 def build_algorithm(meta: RunMeta, device: torch.device) -> Algorithm:
     """The run's algorithm with fresh weights, every tensor created on ``device``."""
-    cfg = meta.config
     with torch.device(device):
-        return make_algorithm(cfg["algo"], meta.obs_dim, meta.act_dim, cfg["penalty"])
+        return make_algorithm(meta.config["algo"], meta.obs_dim, meta.act_dim)
 
 
 def restore(algo: Algorithm, state: dict[str, Any], sampler: torch.Generator) -> None:
@@ -336,7 +344,7 @@ def env_policy(algo: Algorithm, meta: RunMeta, device: torch.device) -> UnitActi
     high = torch.tensor(meta.action_high, device=device)
     transform = meta.observation_transform()
     return UnitActionPolicy(
-        algo.policy.actor, low, high, deterministic=True,
+        algo.actor, low, high, deterministic=True,
         observation_transform=None if transform is None else transform.to(device),
     )  # fmt: skip
 

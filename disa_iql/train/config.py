@@ -1,9 +1,11 @@
 """Structured (typed) configs of the training app and the checks run before any work.
 
 ``conf/train.yaml`` extends ``train_schema``; the groups ``task``, ``logger`` and
-``experiment`` extend ``<group>_schema`` and ``algo``/``penalty`` the schemas of
-:mod:`disa_iql.config`. A misspelt key or a wrong type therefore fails at composition.
-Importing this module registers the schemas and the ``run_name`` resolver.
+``experiment`` extend ``<group>_schema``; ``algo=<name>`` and ``penalty=<name>`` are the
+config dataclasses registered by :mod:`disa_iql.algorithms` and :mod:`disa_iql.penalties`
+(the penalty lands in ``algo.penalty``). A misspelt key or a wrong type therefore fails at
+composition. Importing this module registers the schemas and the ``run_tag`` and
+``dir_name`` resolvers.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-import disa_iql.config  # noqa: F401  (registers the algo / penalty schemas)
+from disa_iql.algorithms import algorithm_spec, run_tag
 from disa_iql.errors import ConfigError
+from disa_iql.penalties import available_penalties
+from disa_iql.plugins import load_plugins
 from disa_iql.runinfo import check_name
 from disa_iql.validation import AT_LEAST_ONE, POSITIVE, Bound, check_finite, check_node
 
@@ -48,7 +52,8 @@ class TaskConfig:
 
 @dataclass
 class LoggerConfig:
-    """TorchRL loggers: wandb (``offline`` needs no account or network) and CSV (always)."""
+    """TorchRL's wandb logger (``offline`` needs no account or network); the plain
+    ``metrics.csv`` / ``metrics.json`` copy is always written."""
 
     wandb: WandbMode = WandbMode.offline
     project: str = "disa-iql"
@@ -121,8 +126,7 @@ class CountsConfig:
 @dataclass
 class TrainConfig:
     task: TaskConfig = MISSING
-    algo: Any = MISSING  # typed by the algo group's own schema
-    penalty: Any = MISSING  # typed by the penalty group's own schema (used by disa_iql only)
+    algo: Any = MISSING  # typed by the algorithm's config dataclass (penalty included)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -139,9 +143,30 @@ RUNTIME_KEYS = ("logger", "device", "threads", "resume", "experiment.progress",
                 "experiment.fail_at_step")  # fmt: skip
 
 
-def run_name(algo: str, penalty: str) -> str:
-    """Run directory name: the penalty is part of it for DiSA-IQL only."""
-    return f"{algo}_{penalty}" if algo == "disa_iql" else algo
+def run_tag_of(algo: Any) -> str:
+    """Resolver ``${run_tag:${algo}}``: :func:`~disa_iql.algorithms.run_tag` of an ``algo``
+    node, each name checked as a directory name."""
+    name = check_name("algo.name", algo.name)
+    if "penalty" not in algo:
+        return run_tag(name)
+    if OmegaConf.is_missing(algo, "penalty"):
+        raise ConfigError(
+            f"algo={name} holds a penalty but none is selected; add penalty=<name> "
+            f"(registered: {', '.join(available_penalties())})"
+        )
+    return run_tag(name, check_name("algo.penalty.name", algo.penalty.name))
+
+
+def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A resolved train config of an earlier layout in today's (a copy; today's unchanged):
+    the top-level ``penalty`` moves into ``algo`` for a penalised algorithm and is dropped
+    for the others (it was recorded but unused), and the unused ``algo.batch_size`` goes."""
+    config = {**config, "algo": dict(config["algo"])}
+    penalty = config.pop("penalty", None)
+    if penalty is not None and algorithm_spec(config["algo"]["name"]).penalised:
+        config["algo"].setdefault("penalty", penalty)
+    config["algo"].pop("batch_size", None)
+    return config
 
 
 def dir_name(key: str, value: str) -> str:
@@ -174,9 +199,9 @@ def resolve_device(name: str) -> torch.device:
 
 
 #: the config nodes whose schemas declare value ranges (``BOUNDS``)
-CHECKED_NODES = ("experiment", "algo", "penalty", "counts")
+CHECKED_NODES = ("experiment", "algo", "counts")
 #: names that become directories of run and sweep paths
-NAME_KEYS = ("task.name", "experiment.name", "algo.name", "penalty.name")
+NAME_KEYS = ("task.name", "experiment.name", "algo.name", "algo.penalty.name")
 
 
 def validate(cfg: Any, dataset_root: Path) -> None:
@@ -184,7 +209,8 @@ def validate(cfg: Any, dataset_root: Path) -> None:
     schema's range, known device, existing dataset."""
     check_finite(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     for key in NAME_KEYS:
-        check_name(key, OmegaConf.select(cfg, key))
+        if (value := OmegaConf.select(cfg, key)) is not None:
+            check_name(key, value)
     for key in CHECKED_NODES:
         check_node(key, cfg[key])
     resolve_device(cfg.device)
@@ -223,9 +249,10 @@ def register_train_configs() -> None:
     cs.store(group="task", name="task_schema", node=TaskConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)
     cs.store(group="experiment", name="experiment_schema", node=ExperimentConfig)
-    for name, resolver in (("run_name", run_name), ("dir_name", dir_name)):
+    for name, resolver in (("run_tag", run_tag_of), ("dir_name", dir_name)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
 
 
+load_plugins()  # user algorithms, penalties and tasks (DISA_IQL_PLUGINS), before composition
 register_train_configs()

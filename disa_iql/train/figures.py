@@ -5,10 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure
 
 CURVES = (("eval_success_rate", "success rate"), ("eval_average_return", "average return"))
 
@@ -19,7 +16,8 @@ def plot_training_curves(path: Path, rows: list[dict[str, Any]], title: str = ""
     evals = [r for r in rows if CURVES[0][0] in r]
     if not evals:
         return None
-    fig, axes = plt.subplots(1, len(CURVES), figsize=(9, 3.5))
+    fig = Figure(figsize=(9, 3.5))
+    axes = fig.subplots(1, len(CURVES))
     steps = [r["step"] for r in evals]
     for ax, (key, label) in zip(axes, CURVES, strict=True):
         ax.plot(steps, [r[key] for r in evals], marker="o", ms=3)
@@ -29,5 +27,4 @@ def plot_training_curves(path: Path, rows: list[dict[str, Any]], title: str = ""
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path

@@ -1,0 +1,45 @@
+"""Offline algorithms: one module each (config dataclass, builder, label and colour), one
+registry (:mod:`disa_iql.algorithms.base`).
+
+Importing this package registers the built-ins in the paper's column order: ``bc``, ``cql``,
+``iql``, ``disa_iql``. Add your own with :func:`register_algorithm` (``docs/extending.md``).
+"""
+
+from disa_iql.algorithms import bc, cql, disa_iql, iql  # noqa: F401  (registration order below)
+from disa_iql.algorithms.base import (
+    ALGORITHMS,
+    AlgoConfig,
+    Algorithm,
+    AlgorithmSpec,
+    CriticConfig,
+    PolicyHead,
+    adam,
+    algo_label,
+    algorithm_spec,
+    make_algorithm,
+    register_algorithm,
+    run_tag,
+)
+from disa_iql.algorithms.bc import BCConfig
+from disa_iql.algorithms.cql import CQLConfig
+from disa_iql.algorithms.disa_iql import DiSAIQLConfig
+from disa_iql.algorithms.iql import IQLConfig
+
+__all__ = [
+    "ALGORITHMS",
+    "AlgoConfig",
+    "Algorithm",
+    "AlgorithmSpec",
+    "BCConfig",
+    "CQLConfig",
+    "CriticConfig",
+    "DiSAIQLConfig",
+    "IQLConfig",
+    "PolicyHead",
+    "adam",
+    "algo_label",
+    "algorithm_spec",
+    "make_algorithm",
+    "register_algorithm",
+    "run_tag",
+]

@@ -1,0 +1,214 @@
+"""The algorithm record, the registry and what every algorithm shares.
+
+An algorithm is one module of this package (or of a user's package, ``docs/extending.md``):
+a config dataclass (a subclass of :class:`AlgoConfig`: the hyperparameters and their
+defaults, written once, and the Hydra schema of ``algo=<name>``), a builder
+``(config, obs_dim, act_dim) -> Algorithm``, a display label and colour, registered as one
+:class:`AlgorithmSpec` with :func:`register_algorithm`. The batch keys an algorithm needs
+are its loss's ``in_keys`` (TorchRL's convention); the training app keeps only those.
+
+An algorithm whose config has a ``penalty`` field is *penalised*: ``penalty=<name>`` on the
+command line selects that field (``algo.penalty``), and its run directories are named
+``<algo>_<penalty>`` (:func:`run_tag`).
+
+One Adam (``fused=True``: one kernel per step, CPU included) holds a parameter group per
+network with that network's learning rate: the losses of each network only reach that
+network, so this equals one optimiser per network.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, ClassVar, Protocol
+
+import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import LossModule
+
+from disa_iql.errors import ConfigError
+from disa_iql.penalties.registry import PENALTY_PACKAGE
+from disa_iql.validation import AT_LEAST_ONE, HALF_OPEN_UNIT, POSITIVE, Bound
+
+
+class PolicyHead(Enum):
+    """The actor heads of :mod:`disa_iql.networks` (a typo fails at composition)."""
+
+    tanh_normal = "tanh_normal"
+    gaussian_tanh_mean = "gaussian_tanh_mean"
+    deterministic = "deterministic"
+
+
+@dataclass
+class AlgoConfig:
+    """Fields shared by every algorithm. Learning rates are Adam's, per network."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "hidden_sizes": AT_LEAST_ONE, "lr_actor": POSITIVE, "total_steps": AT_LEAST_ONE,
+    }  # fmt: skip
+
+    name: str = "???"
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    # tanh_normal | gaussian_tanh_mean | deterministic (disa_iql.networks; docs/baselines.md)
+    policy_head: PolicyHead = PolicyHead.gaussian_tanh_mean
+    lr_actor: float = 1e-4
+    total_steps: int = 60_000  # gradient steps of the run (set from experiment.steps)
+
+
+@dataclass
+class CriticConfig(AlgoConfig):
+    """Fields of the actor-critic algorithms."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_qvalue": POSITIVE, "gamma": HALF_OPEN_UNIT, "tau": HALF_OPEN_UNIT,
+        "num_qvalue_nets": AT_LEAST_ONE,
+    }  # fmt: skip
+
+    lr_qvalue: float = 1e-4
+    gamma: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target Q networks
+    num_qvalue_nets: int = 2
+    loss_function: str = "l2"
+
+
+class Schedule(Protocol):
+    """Something stepped once per gradient step (``SoftUpdate``, DiSA-IQL's alpha_t)."""
+
+    def step(self) -> None: ...
+
+
+@dataclass
+class Algorithm:
+    """Everything a training loop needs for one offline algorithm.
+
+    ``actor`` maps ``observation`` to ``action`` in [-1, 1]^A (the evaluation policy runs it
+    in deterministic mode, :mod:`disa_iql.policy`); ``schedules`` are stepped after every
+    optimiser step, in order.
+    """
+
+    name: str
+    loss: LossModule
+    optimizer: torch.optim.Optimizer
+    actor: TensorDictModuleBase
+    schedules: tuple[Schedule, ...] = ()
+    #: ``loss_*`` terms that are logged but not optimised (e.g. CQL's BC warm-start term)
+    logged_only: frozenset[str] = frozenset()
+
+    def update(self, batch: TensorDictBase) -> TensorDictBase:
+        """One gradient step on the sum of the ``loss_*`` terms, then every schedule's step;
+        returns the loss terms detached."""
+        out = self.loss(batch)
+        total = sum(
+            value
+            for key, value in out.items()
+            if key.startswith("loss_") and key not in self.logged_only
+        )
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        for schedule in self.schedules:
+            schedule.step()
+        return out.detach()
+
+
+Builder = Callable[[Mapping[str, Any], int, int], Algorithm]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """One registered algorithm: its config dataclass (``name`` default = registry name),
+    builder ``(config mapping, obs_dim, act_dim) -> Algorithm``, and how reports show it."""
+
+    config: type[AlgoConfig]
+    build: Builder
+    label: str  # table column and legend name, e.g. "DiSA-IQL"
+    color: str | None = None  # a matplotlib colour; None: the next of the default cycle
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def penalised(self) -> bool:
+        """Whether the config holds a ``penalty`` (selected with ``penalty=<name>``)."""
+        return any(f.name == "penalty" for f in dataclasses.fields(self.config))
+
+
+#: registry name -> spec, in registration order (the built-ins in the paper's column order)
+ALGORITHMS: dict[str, AlgorithmSpec] = {}
+
+
+def register_algorithm(
+    config: type[AlgoConfig], build: Builder, label: str, color: str | None = None
+) -> AlgorithmSpec:
+    """Register ``AlgorithmSpec(config, build, label, color)``: selectable as ``algo=<name>``
+    (``name``: the config's default) and known to the reports.
+
+    Stores the config dataclass as the Hydra config ``algo/<name>``; for a penalised
+    algorithm its default penalty (the dataclass's) becomes the Hydra default of
+    ``penalty`` when ``algo=<name>`` (``conf/train.yaml``: ``optional penalty: ${algo}``).
+    """
+    spec = AlgorithmSpec(config, build, label, color)
+    name = spec.name
+    if name in ("", "???"):
+        raise ValueError(f"{spec.config.__name__} must give `name` a default (the registry name)")
+    if name in ALGORITHMS and ALGORITHMS[name] != spec:
+        raise ValueError(f"algorithm {name!r} is already registered")
+    ALGORITHMS[name] = spec
+    cs = ConfigStore.instance()
+    node = OmegaConf.structured(spec.config)
+    if spec.penalised:
+        default_penalty = node.penalty.name
+        node.penalty = MISSING  # filled by the penalty group (a typed merge needs it empty)
+        cs.store(group="penalty", name=name, node={"defaults": [default_penalty]},
+                 package=PENALTY_PACKAGE)  # fmt: skip
+    cs.store(group="algo", name=name, node=node)
+    return spec
+
+
+def algorithm_spec(name: str) -> AlgorithmSpec:
+    """The spec registered as ``name``; a ConfigError listing the registered ones."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown algorithm {name!r}; valid: {', '.join(sorted(ALGORITHMS))} (register "
+            "your own with disa_iql.algorithms.register_algorithm)"
+        ) from None
+
+
+def algo_label(name: str) -> str:
+    """How tables and legends name the algorithm registered as ``name``."""
+    return algorithm_spec(name).label
+
+
+def make_algorithm(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+    """Build the algorithm named ``cfg["name"]`` from its (resolved) config mapping."""
+    return algorithm_spec(cfg["name"]).build(cfg, obs_dim, act_dim)
+
+
+def run_tag(algo: str, penalty: str | None = None) -> str:
+    """A run's directory name before ``_seed<seed>``: ``<algo>``, or ``<algo>_<penalty>`` for
+    a penalised algorithm (``penalty`` is ignored for the others)."""
+    return f"{algo}_{penalty}" if algorithm_spec(algo).penalised else algo
+
+
+def adam(
+    loss: LossModule, cfg: Mapping[str, Any], *networks: str, **extra: tuple[list, float]
+) -> torch.optim.Adam:
+    """One fused Adam with a named parameter group per network: for each of ``networks``
+    (``"actor"``, ``"qvalue"``, ``"value"``) the parameters of ``loss.<network>_network_params``
+    at ``cfg["lr_<network>"]``, then the ``extra`` groups ``name=(tensors, lr)``."""
+    groups = {
+        name: (list(getattr(loss, f"{name}_network_params").values(True, True)), cfg[f"lr_{name}"])
+        for name in networks
+    } | extra
+    return torch.optim.Adam(
+        [{"params": params, "lr": lr, "name": name} for name, (params, lr) in groups.items()],
+        fused=True,
+    )

@@ -1,0 +1,72 @@
+"""Conservative Q-learning, CQL(H) (a TorchRL ``CQLLoss`` subclass)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from torchrl.objectives import SoftUpdate
+
+from disa_iql.algorithms.base import Algorithm, CriticConfig, PolicyHead, adam, register_algorithm
+from disa_iql.errors import ConfigError
+from disa_iql.losses import FusedCQLLoss
+from disa_iql.networks import NetworkConfig, action_spec, make_actor, make_qvalue
+from disa_iql.validation import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
+
+
+@dataclass
+class CQLConfig(CriticConfig):
+    """DESIGN.md 4.2: conservative weight 0.5, 50 sampled actions. CQL samples policy
+    actions for its log-sum-exp with their density: a bounded-support head is needed, so it
+    keeps ``tanh_normal`` (as d3rlpy's and CORL's CQL do)."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_alpha": POSITIVE, "min_q_weight": NON_NEGATIVE, "num_random": AT_LEAST_ONE,
+        "temperature": POSITIVE, "alpha_init": POSITIVE,
+    }  # fmt: skip
+
+    name: str = "cql"
+    policy_head: PolicyHead = PolicyHead.tanh_normal
+    lr_actor: float = 3e-4
+    lr_qvalue: float = 3e-4
+    lr_alpha: float = 3e-4
+    min_q_weight: float = 0.5  # conservative weight
+    num_random: int = 50  # sampled actions per state and per source
+    precision: str = "bf16"  # of the sampled-action Q evaluations: bf16 (AMX) or fp32
+    temperature: float = 1.0
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+
+
+def build_cql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+    """CQL(H) with SAC's entropy temperature; ``precision`` is that of the sampled-action Q
+    evaluations."""
+    nets = NetworkConfig.of_algo(cfg)
+    if nets.head != "tanh_normal":
+        raise ConfigError(
+            f"algo.policy_head={nets.head!r}: CQL needs the tanh_normal head (it samples "
+            "policy actions in [-1, 1] with their density); set algo.policy_head=tanh_normal"
+        )
+    actor = make_actor(obs_dim, act_dim, nets)
+    loss = FusedCQLLoss(
+        actor,
+        make_qvalue(obs_dim, act_dim, nets),
+        loss_function=cfg["loss_function"],
+        alpha_init=cfg["alpha_init"],
+        fixed_alpha=cfg["fixed_alpha"],
+        action_spec=action_spec(act_dim),
+        temperature=cfg["temperature"],
+        min_q_weight=cfg["min_q_weight"],
+        num_random=cfg["num_random"],
+        precision=cfg["precision"],
+    )
+    loss.make_value_estimator(gamma=cfg["gamma"])
+    alpha = {} if cfg["fixed_alpha"] else {"alpha": ([loss.log_alpha], cfg["lr_alpha"])}
+    optimizer = adam(loss, cfg, "actor", "qvalue", **alpha)
+    updater = SoftUpdate(loss, tau=cfg["tau"])
+    # loss_actor_bc is TorchRL's optional BC warm-start objective, not part of CQL's actor loss
+    return Algorithm("cql", loss, optimizer, actor, (updater,), frozenset({"loss_actor_bc"}))
+
+
+SPEC = register_algorithm(CQLConfig, build_cql, label="CQL", color="tab:orange")

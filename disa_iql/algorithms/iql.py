@@ -1,0 +1,59 @@
+"""Implicit Q-learning (TorchRL ``IQLLoss`` semantics, one pass: ``FusedIQLLoss``)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from torchrl.objectives import SoftUpdate
+
+from disa_iql.algorithms.base import Algorithm, CriticConfig, adam, register_algorithm
+from disa_iql.losses import FusedIQLLoss
+from disa_iql.networks import NetworkConfig, make_actor, make_qvalue, make_value
+from disa_iql.validation import OPEN_UNIT, POSITIVE, Bound
+
+
+@dataclass
+class IQLConfig(CriticConfig):
+    """DESIGN.md 4.2: expectile 0.7, inverse temperature 3, Adam 1e-4."""
+
+    BOUNDS: ClassVar[dict[str, Bound]] = {
+        "lr_value": POSITIVE, "expectile": OPEN_UNIT, "temperature": POSITIVE,
+    }  # fmt: skip
+
+    name: str = "iql"
+    lr_value: float = 1e-4
+    expectile: float = 0.7
+    temperature: float = 3.0  # inverse temperature beta; exp-advantage clipped at 100
+
+
+def build_iql_loss(
+    cfg: Mapping[str, Any], obs_dim: int, act_dim: int, loss_cls: type[FusedIQLLoss] = FusedIQLLoss,
+    **loss_kwargs: Any,
+) -> Algorithm:  # fmt: skip
+    """An IQL-family algorithm: ``loss_cls`` (FusedIQLLoss or a subclass, built with
+    ``loss_kwargs`` too) on fresh networks, one Adam group per network, a target updater."""
+    nets = NetworkConfig.of_algo(cfg)
+    actor = make_actor(obs_dim, act_dim, nets)
+    loss = loss_cls(
+        actor,
+        make_qvalue(obs_dim, act_dim, nets),
+        make_value(obs_dim, nets),
+        num_qvalue_nets=cfg["num_qvalue_nets"],
+        loss_function=cfg["loss_function"],
+        temperature=cfg["temperature"],
+        expectile=cfg["expectile"],
+        **loss_kwargs,
+    )
+    loss.make_value_estimator(gamma=cfg["gamma"])
+    optimizer = adam(loss, cfg, "actor", "qvalue", "value")
+    return Algorithm(cfg["name"], loss, optimizer, actor, (SoftUpdate(loss, tau=cfg["tau"]),))
+
+
+def build_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+    """IQL (torchrl IQLLoss semantics, computed in one pass by FusedIQLLoss)."""
+    return build_iql_loss(cfg, obs_dim, act_dim)
+
+
+SPEC = register_algorithm(IQLConfig, build_iql, label="IQL", color="tab:green")
