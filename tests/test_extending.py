@@ -92,3 +92,22 @@ def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_p
     runs = tmp_path / "runs" / "smoke" / "ood"
     assert (runs / "td3_bc_seed0" / "results.json").exists()
     assert (runs / "disa_iql_inverse_count_seed0" / "results.json").exists()
+
+
+def test_plugins_come_from_the_variable_and_from_entry_points(tmp_path, monkeypatch):
+    from disa_iql.errors import ConfigError
+    from disa_iql.plugins import load_plugins, plugin_modules
+
+    dist = tmp_path / "my_zoo_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-zoo-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[disa_iql.plugins]\nmy_zoo = my_zoo_entry_point\n")
+    (tmp_path / "my_zoo_entry_point.py").write_text("LOADED = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("DISA_IQL_PLUGINS", " json, ,csv ")
+    assert plugin_modules() == ["json", "csv", "my_zoo_entry_point"]
+    assert load_plugins() == ["json", "csv", "my_zoo_entry_point"]
+    assert sys.modules["my_zoo_entry_point"].LOADED
+    monkeypatch.setenv("DISA_IQL_PLUGINS", "no_such_zoo_module")
+    with pytest.raises(ConfigError, match="'no_such_zoo_module'.*PYTHONPATH"):
+        load_plugins()
