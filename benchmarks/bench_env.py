@@ -2,7 +2,9 @@
 
 One env-step is one RL step (20 physics substeps). The baseline is ``envs.numpy_reference``
 (float64, one env at a time, vectorised over body elements only): B envs cost B times one env,
-so its rate does not depend on B. Usage: ``python benchmarks/bench_env.py [--threads 2]``.
+so its rate does not depend on B. A second table: the compiled physics
+(``compile_physics=True``) against the eager path at the same B, float32, same process.
+Usage: ``python benchmarks/bench_env.py [--threads 2]``.
 """
 
 from __future__ import annotations
@@ -35,9 +37,12 @@ def numpy_rate(min_time: float) -> float:
     return 1.0 / time_it(lambda: snake.step(8 * rng.uniform(0, 1, 4), 1.0), min_time, 20)
 
 
-def torch_rate(batch: int, dtype: torch.dtype, device: str, min_time: float) -> float:
-    """Env-steps/s of ``SoftSnakeEnv.step`` for B = ``batch`` envs (goals out of reach)."""
-    env = SoftSnakeEnv(batch, dtype=dtype, device=device, seed=0)
+def torch_rate(
+    batch: int, dtype: torch.dtype, device: str, min_time: float, compile_physics: bool = False
+) -> float:
+    """Env-steps/s of ``SoftSnakeEnv.step`` for B = ``batch`` envs (goals out of reach); the
+    warm-up call compiles when ``compile_physics``."""
+    env = SoftSnakeEnv(batch, dtype=dtype, device=device, seed=0, compile_physics=compile_physics)
     td = env.reset()
     td["goal"] = torch.full((batch, 2), 50.0, dtype=dtype, device=device)
     td = env.reset(td)
@@ -56,6 +61,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--min-time", type=float, default=2.0, help="seconds per measurement")
+    parser.add_argument("--compiled-batch-sizes", type=int, nargs="*", default=[1024, 4096])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -81,6 +87,16 @@ def main() -> None:
                 f"{f64 / base:.1f}",
             ]
             print("| " + " | ".join(map(str, cells)) + " |")
+    if args.compiled_batch_sizes:
+        print("\n| device | B | eager float32 | compiled float32 | x eager |")
+        print("|---|---:|---:|---:|---:|")
+    for device in devices:
+        for batch in args.compiled_batch_sizes:
+            eager = torch_rate(batch, torch.float32, device, args.min_time)
+            compiled = torch_rate(batch, torch.float32, device, args.min_time, compile_physics=True)
+            print(
+                f"| {device} | {batch} | {eager:,.0f} | {compiled:,.0f} | {compiled / eager:.2f} |"
+            )
 
 
 if __name__ == "__main__":

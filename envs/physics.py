@@ -12,8 +12,18 @@ import math
 from dataclasses import dataclass
 
 import torch
+from torch._dynamo.utils import counters as dynamo_counters
 
 from envs.params import SnakeParams
+
+#: graphs one compiled dynamics may compile before it fails loudly: two are expected (the first
+#: substep's clock as a constant, then the clock as a dynamic float); batch size, dtype and
+#: device are fixed per env, and resets change none of them
+RECOMPILE_LIMIT = 2
+
+
+class RecompileError(RuntimeError):
+    """The compiled physics compiled more graphs than :data:`RECOMPILE_LIMIT`."""
 
 
 @dataclass
@@ -56,7 +66,10 @@ class SnakeDynamics:
         params: SnakeParams,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str = "cpu",
+        compile: bool = False,
     ) -> None:
+        """``compile``: run each substep through ``torch.compile`` (inductor fuses its
+        elementwise kernels; the first steps compile, at most :data:`RECOMPILE_LIMIT` graphs)."""
         self.p = params
         kw = {"dtype": torch.float64}
         sigma = torch.as_tensor(params.channel_signs(), **kw)  # [4, N]
@@ -66,6 +79,9 @@ class SnakeDynamics:
         self.i0_sigma = (sigma @ m).to(dtype=dtype, device=device)  # [4, N]
         self.phase = (torch.arange(4, **kw) * math.pi / 2).to(dtype=dtype, device=device)
         self.friction_scale = params.density * params.h * params.gravity
+        self.compiled = compile
+        self.compilations = 0  # graphs compiled by this instance's substep calls
+        self._compiled_substep = torch.compile(self.substep, fullgraph=True) if compile else None
 
     def integrated_curvatures(
         self, t: float | torch.Tensor, act: Actuation
@@ -127,6 +143,42 @@ class SnakeDynamics:
         heading_acc = (torque - inertial) / (rx * rx).add_(ry * ry).sum(-1)
         return com_acc, heading_acc
 
+    def substep(
+        self,
+        t: float,
+        state: SnakeState,
+        act: Actuation,
+        goal: torch.Tensor,
+        running: torch.Tensor,
+    ) -> tuple[SnakeState, torch.Tensor]:
+        """One semi-implicit Euler substep at clock ``t`` (s) for the ``running`` envs ([B]
+        bool; the others keep their state); returns the new state and which running envs
+        came within ``goal_tolerance`` of ``goal`` ([B] bool)."""
+        h = running.to(state.com.dtype) * self.p.dt  # substep length, 0 for stopped envs
+        i0k, i0k_t, i0k_tt = self.integrated_curvatures(t, act)
+        com = state.com + state.com_vel * h[:, None]
+        heading = state.heading + state.heading_rate * h
+        moved = SnakeState(com, heading, state.com_vel, state.heading_rate)
+        com_acc, heading_acc = self.accelerations(moved, i0k, i0k_t, i0k_tt)
+        com_vel = state.com_vel + com_acc * h[:, None]
+        heading_rate = state.heading_rate + heading_acc * h
+        reached = running & ((com - goal).norm(dim=-1) <= self.p.goal_tolerance)
+        return SnakeState(com, heading, com_vel, heading_rate), reached
+
+    def _counted_substep(self, *args) -> tuple[SnakeState, torch.Tensor]:
+        """:meth:`substep` compiled; a :class:`RecompileError` past :data:`RECOMPILE_LIMIT`."""
+        graphs = dynamo_counters["stats"]
+        before = graphs["unique_graphs"]
+        out = self._compiled_substep(*args)
+        self.compilations += graphs["unique_graphs"] - before
+        if self.compilations > RECOMPILE_LIMIT:
+            raise RecompileError(
+                f"the compiled snake physics compiled {self.compilations} graphs (limit "
+                f"{RECOMPILE_LIMIT}): something changes between steps that should not (run "
+                "with TORCH_LOGS=recompiles to see the guard); use compile_physics=False"
+            )
+        return out
+
     def step(
         self, state: SnakeState, act: Actuation, goal: torch.Tensor, active: torch.Tensor
     ) -> tuple[SnakeState, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -138,28 +190,17 @@ class SnakeDynamics:
         Returns:
             new state, success [B] bool, substeps run [B] int64, clock at the stop [B] (s).
         """
-        p = self.p
-        dt = p.dt
+        dt = self.p.dt
         running = active.clone()
         success = torch.zeros_like(active)
         n_sub = torch.zeros(active.shape, dtype=torch.int64, device=active.device)
-        com, heading = state.com, state.heading
-        com_vel, heading_rate = state.com_vel, state.heading_rate
-        for k in range(p.n_substeps):
+        substep = self._counted_substep if self.compiled else self.substep
+        for k in range(self.p.n_substeps):
             if not bool(running.any()):
                 break
-            h = running.to(com.dtype) * dt  # substep length, 0 for stopped envs
-            i0k, i0k_t, i0k_tt = self.integrated_curvatures(k * dt, act)
-            com = com + com_vel * h[:, None]
-            heading = heading + heading_rate * h
-            com_acc, heading_acc = self.accelerations(
-                SnakeState(com, heading, com_vel, heading_rate), i0k, i0k_t, i0k_tt
-            )
-            com_vel = com_vel + com_acc * h[:, None]
-            heading_rate = heading_rate + heading_acc * h
+            state, reached = substep(k * dt, state, act, goal, running)
             n_sub += running
-            reached = running & ((com - goal).norm(dim=-1) <= p.goal_tolerance)
             success |= reached
             running &= ~reached
-        clock = n_sub.to(com.dtype) * dt
-        return SnakeState(com, heading, com_vel, heading_rate), success, n_sub, clock
+        clock = n_sub.to(state.com.dtype) * dt
+        return state, success, n_sub, clock

@@ -120,6 +120,11 @@ class SoftSnakeEnv(EnvBase):
     with ``strict_goals`` inside the ``radius_range`` annulus (1e-6 m slack); else reset raises
     ``EnvInputError``. The ``goal_region`` sector only steers sampling.
 
+    ``compile_physics=True`` runs each integration substep through ``torch.compile`` (for
+    large batches; the first step compiles for seconds; equal to the eager path to float
+    rounding, about 1e-15 in float64). TorchRL's own ``compile=`` keyword compiles the whole
+    ``step_and_maybe_reset`` instead.
+
     Args:
         batch_size: number of envs B (an int >= 1 or a 1-element sequence).
         action_mode: ``"paper"`` or ``"two_bias"``.
@@ -147,6 +152,7 @@ class SoftSnakeEnv(EnvBase):
         params: SnakeParams | None = None,
         seed: int | None = None,
         strict_goals: bool = False,
+        compile_physics: bool = False,
     ) -> None:
         size = tuple(batch_size) if isinstance(batch_size, Sequence) else (batch_size,)
         if len(size) != 1:
@@ -172,7 +178,9 @@ class SoftSnakeEnv(EnvBase):
         self.goal_region = check_goal_region(goal_region)
         self.strict_goals = bool(strict_goals)
         self.float_dtype = dtype
-        self.dynamics = SnakeDynamics(self.params, dtype=dtype, device=self.device)
+        self.dynamics = SnakeDynamics(
+            self.params, dtype=dtype, device=self.device, compile=compile_physics
+        )
         self._rng = torch.Generator()  # CPU: the same goals on every device
         self._make_specs()
         self._init_state()
