@@ -3,7 +3,9 @@
 Batch 256, 2 x 256 MLPs, CPU, ``--threads`` threads (2 by default). One step = loss forward,
 backward, optimiser step and target update, as in training. Every entry is timed ``--repeats``
 times, round-robin over all entries (so a change of machine load hits all of them), and its best
-round is reported. Prints a markdown table and the load average before and after.
+round is reported. Prints a markdown table and the load average before and after, then
+``experiment.precision=bf16`` (every network matmul in bf16, ``Algorithm.matmul_dtype``)
+against fp32 for BC, CQL, IQL and DiSA-IQL (count), measured in the same rounds.
 
     .venv/bin/python benchmarks/bench_losses.py [--steps 200] [--warmup 20] [--cql-steps 10]
         [--repeats 3]
@@ -62,14 +64,18 @@ def _load() -> str:
     return " / ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def _algorithm(name: str, penalty: str | None = None, **overrides) -> Algorithm:
+def _algorithm(
+    name: str, penalty: str | None = None, matmul_dtype: torch.dtype | None = None, **overrides
+) -> Algorithm:
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[name].config))
     cfg.update(overrides)
     if penalty is not None:
         cfg["penalty"] = OmegaConf.to_container(
             OmegaConf.structured(PENALTY_REGISTRY[penalty].Config)
         )
-    return make_algorithm(cfg, OBS, ACT)
+    algo = make_algorithm(cfg, OBS, ACT)
+    algo.matmul_dtype = matmul_dtype
+    return algo
 
 
 def _update(algo: Algorithm, batch: TensorDict) -> Callable[[], object]:
@@ -121,6 +127,15 @@ def main() -> None:
     for penalty in PENALTY_REGISTRY:
         algo = _algorithm("disa_iql", penalty=penalty)
         entries.append((f"DiSA-IQL, penalty={penalty}", _update(algo, batch), args.steps))
+    #: experiment.precision=bf16 twins of (label of the fp32 entry, algo, penalty, overrides)
+    twins = [("BC (BCLoss)", "bc", None, {}),
+             ("CQL (FusedCQLLoss, 3 x 50 actions, bf16)", "cql", None, {"precision": "bf16"}),
+             ("IQL (FusedIQLLoss)", "iql", None, {}),
+             ("DiSA-IQL, penalty=count", "disa_iql", "count", {})]  # fmt: skip
+    for label, name, penalty, overrides in twins:
+        algo = _algorithm(name, penalty, torch.bfloat16, **overrides)
+        steps = args.cql_steps if name == "cql" else args.steps
+        entries.append((f"{label}, all matmuls bf16", _update(algo, batch), steps))
 
     best: dict[str, float] = {}
     for _ in range(args.repeats):
@@ -137,6 +152,12 @@ def main() -> None:
     print("|---|---:|---:|---:|")
     for label, rate in best.items():
         print(f"| {label} | {rate:.1f} | {rate / base:.2f} | {rate / ours:.2f} |")
+    print("\nexperiment.precision=bf16 (all network matmuls) against fp32, same rounds:\n")
+    print("| algorithm | fp32 steps/s | bf16 steps/s | bf16 / fp32 |")
+    print("|---|---:|---:|---:|")
+    for label, *_ in twins:
+        fp32, bf16 = best[label], best[f"{label}, all matmuls bf16"]
+        print(f"| {label} | {fp32:.1f} | {bf16:.1f} | {bf16 / fp32:.2f} |")
 
 
 if __name__ == "__main__":

@@ -109,13 +109,22 @@ def action_spec(act_dim: int) -> Bounded:
     return Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
 
 
+def _keep_input_dtype(module: nn.Module, args: tuple, output: Tensor) -> Tensor:
+    """Forward hook: an MLP's output in its input's dtype, so under bf16 autocast only the
+    matmuls inside run in bf16 and every head, loss and target sees float32 (a no-op
+    otherwise)."""
+    return output.to(args[0].dtype)
+
+
 def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int]) -> MLP:
-    return MLP(
+    mlp = MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden_sizes),
         activation_class=nn.ReLU,
     )
+    mlp.register_forward_hook(_keep_input_dtype)
+    return mlp
 
 
 def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> TensorDictModule:

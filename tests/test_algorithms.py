@@ -89,3 +89,29 @@ def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
             assert p.grad is None or not p.grad.abs().any()
         else:
             torch.testing.assert_close(p.grad, g)
+
+
+@pytest.mark.parametrize("name", ["bc", "cql", "iql", "disa_iql"])
+def test_bf16_matmuls_keep_float32_parameters_gradients_and_losses(name):
+    """``matmul_dtype=bf16``: the same losses to bf16 rounding, every loss term, gradient and
+    parameter float32 (only the matmuls inside the networks run in bf16)."""
+    overrides = {"num_random": 4} if name == "cql" else {}
+    batch = make_batch(batch=64, obs=7, act=3)
+    losses = {}
+    for dtype in (None, torch.bfloat16):
+        torch.manual_seed(0)
+        algo = make_algorithm(_cfg(name, **overrides), 7, 3)
+        algo.matmul_dtype = dtype
+        algo.optimizer.step = lambda: None  # keep the weights: compare one step's numbers
+        torch.manual_seed(1)
+        losses[dtype] = algo.update(batch.clone())
+        grads = [p.grad for p in algo.loss.parameters() if p.grad is not None]
+        assert grads and all(g.dtype == torch.float32 for g in grads)
+        assert all(p.dtype == torch.float32 for p in algo.loss.parameters())
+    for key, value in losses[None].items():
+        if key.startswith("loss_"):
+            low = losses[torch.bfloat16][key]
+            assert low.dtype == torch.float32, key
+            torch.testing.assert_close(low, value, rtol=0.05, atol=0.02, msg=key)
+    terms = [k for k in losses[None].keys() if k.startswith("loss_")]
+    assert any(not torch.equal(losses[None][k], losses[torch.bfloat16][k]) for k in terms)

@@ -106,6 +106,8 @@ def test_configs_of_the_layout_before_algo_penalty_upgrade():
     assert upgrade_config(old) == {"algo": {"name": "disa_iql", "penalty": old_penalty}}
     bc = {"algo": {"name": "bc", "batch_size": 256}, "penalty": old_penalty}
     assert upgrade_config(bc) == {"algo": {"name": "bc"}}
-    today = _compose("algo=disa_iql")
+    before_precision = {"algo": {"name": "iql"}, "experiment": {"steps": 5}}
+    assert upgrade_config(before_precision)["experiment"] == {"precision": "fp32", "steps": 5}
+    today = _compose("algo=disa_iql", "experiment.precision=bf16")
     today = OmegaConf.to_container(today, resolve=True, enum_to_str=True)
     assert upgrade_config(today) == today

@@ -88,7 +88,9 @@ class Algorithm:
 
     ``actor`` maps ``observation`` to ``action`` in [-1, 1]^A (the evaluation policy runs it
     in deterministic mode, :mod:`disa_iql.policy`); ``schedules`` are stepped after every
-    optimiser step, in order.
+    optimiser step, in order. With ``matmul_dtype=torch.bfloat16`` the loss runs under bf16
+    autocast: the network matmuls in bf16, their outputs, the targets and the losses in
+    float32 (:mod:`disa_iql.networks`), parameters, gradients and optimiser state float32.
     """
 
     name: str
@@ -98,11 +100,17 @@ class Algorithm:
     schedules: tuple[Schedule, ...] = ()
     #: ``loss_*`` terms that are logged but not optimised (e.g. CQL's BC warm-start term)
     logged_only: frozenset[str] = frozenset()
+    matmul_dtype: torch.dtype | None = None  # None: float32 throughout
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
         """One gradient step on the sum of the ``loss_*`` terms, then every schedule's step;
         returns the loss terms detached."""
-        out = self.loss(batch)
+        if self.matmul_dtype is None:
+            out = self.loss(batch)
+        else:
+            device = next(self.loss.parameters()).device.type
+            with torch.autocast(device, dtype=self.matmul_dtype):
+                out = self.loss(batch)
         total = sum(
             value
             for key, value in out.items()

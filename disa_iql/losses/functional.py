@@ -91,14 +91,15 @@ def ensemble_forward(
         h = torch.baddbmm(b.unsqueeze(-2), h, w.transpose(-1, -2))
         if i < last:
             h = F.relu(h, inplace=True)
-    return h
+    return h.to(out_dtype)  # float32 under bf16 autocast (only the matmuls run in bf16)
 
 
 def _linear_relu(layers: Sequence[tuple[Tensor, Tensor]], h: Tensor) -> Tensor:
-    """``(weight [out, in], bias [out])`` layers, ReLU between: ``[..., in] -> [..., out]``."""
-    last = len(layers) - 1
+    """``(weight [out, in], bias [out])`` layers, ReLU between: ``[..., in] -> [..., out]``,
+    the output in the input's dtype (float32 under bf16 autocast)."""
+    out_dtype, last = h.dtype, len(layers) - 1
     for i, (w, b) in enumerate(layers):
         h = F.linear(h, w, b)
         if i < last:
             h = F.relu(h, inplace=True)
-    return h
+    return h.to(out_dtype)

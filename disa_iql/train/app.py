@@ -50,6 +50,7 @@ from disa_iql.train.checkpoint import (
     save_checkpoint,
 )
 from disa_iql.train.config import (
+    MATMUL_DTYPES,
     RUNTIME_KEYS,
     ConfigError,
     apply_experiment_learning_rate,
@@ -232,6 +233,7 @@ def _train(
     torch.manual_seed(cfg.seed)
     meta = RunMeta.from_dataset(config, ds)
     algo = build_algorithm(meta, device)
+    algo.matmul_dtype = MATMUL_DTYPES[cfg.experiment.precision]
     sampler = torch.Generator(device=device).manual_seed(cfg.seed)
     buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
     table = MetricsTable(run_dir / "metrics.csv")

@@ -59,6 +59,17 @@ class LoggerConfig:
     project: str = "disa-iql"
 
 
+class Precision(Enum):
+    """Dtype of the network matmuls in training (``bf16``: autocast, AMX tiles on CPUs that
+    have them); parameters, gradients, optimiser state, targets and losses stay float32."""
+
+    fp32 = "fp32"
+    bf16 = "bf16"
+
+
+MATMUL_DTYPES = {Precision.fp32: None, Precision.bf16: torch.bfloat16}
+
+
 @dataclass
 class ExperimentConfig:
     """Schedule of a run; intervals are in gradient steps, goal counts in episodes."""
@@ -82,6 +93,7 @@ class ExperimentConfig:
     # when set, every Adam learning rate of the algorithm (its ``lr_*`` keys), e.g. a shorter
     # schedule with a larger step size; ``None`` keeps the algo config's own rates
     learning_rate: float | None = None
+    precision: Precision = Precision.fp32  # of the network matmuls in training (Precision)
     fail_at_step: int | None = None  # debug: raise SimulatedFailure right after this step
 
 
@@ -160,12 +172,15 @@ def run_tag_of(algo: Any) -> str:
 def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     """A resolved train config of an earlier layout in today's (a copy; today's unchanged):
     the top-level ``penalty`` moves into ``algo`` for a penalised algorithm and is dropped
-    for the others (it was recorded but unused), and the unused ``algo.batch_size`` goes."""
+    for the others (it was recorded but unused), the unused ``algo.batch_size`` goes, and
+    runs from before ``experiment.precision`` were float32."""
     config = {**config, "algo": dict(config["algo"])}
     penalty = config.pop("penalty", None)
     if penalty is not None and algorithm_spec(config["algo"]["name"]).penalised:
         config["algo"].setdefault("penalty", penalty)
     config["algo"].pop("batch_size", None)
+    if "experiment" in config:
+        config["experiment"] = {"precision": Precision.fp32.value, **config["experiment"]}
     return config
 
 
