@@ -41,7 +41,7 @@ import torch
 from tqdm import tqdm
 
 from disa_iql.evaluate import EVAL_GOALS, EVAL_SEED, evaluate_policy
-from disa_iql.reproduce.stats import bootstrap_ci
+from disa_iql.reproduce.stats import bootstrap_ci, bootstrap_diff
 from disa_iql.runinfo import write_json
 from envs.action_scaling import unit_to_action
 
@@ -342,7 +342,8 @@ def record(
 
 def summarize(records: list[dict[str, Any]], samples: int = 10_000) -> list[dict[str, Any]]:
     """One entry per (task, algo) in first-seen order: per source, each metric's mean with a
-    95 % bootstrap CI and the seeds; the verdict ``ours >= d3rlpy`` on mean success."""
+    95 % bootstrap CI and the seeds; ours - d3rlpy success with its bootstrap CI
+    (``difference``, and ``unseen_difference`` on ``ood``); the :func:`verdict`."""
     cells = list(dict.fromkeys((r["task"], r["algo"]) for r in records))
     out = []
     for task, algo in cells:
@@ -362,17 +363,37 @@ def summarize(records: list[dict[str, Any]], samples: int = 10_000) -> list[dict
                 est = bootstrap_ci(np.array(values, dtype=float), samples=samples)
                 stats[m] = {"mean": est.mean, "low": est.low, "high": est.high, "n": est.n}
             entry[source] = stats
+        for key, metric in (("difference", "success_rate"),
+                            ("unseen_difference", "right_success_rate")):  # fmt: skip
+            sides = [
+                [r[metric] for r in records
+                 if (r["task"], r["algo"], r["source"]) == (task, algo, source)
+                 and r.get(metric) is not None]
+                for source in SOURCES
+            ]  # fmt: skip
+            entry[key] = None
+            if all(sides):
+                est = bootstrap_diff(np.array(sides[0]), np.array(sides[1]), samples=samples)
+                entry[key] = {"mean": est.mean, "low": est.low, "high": est.high}
         entry["ours_ge_d3rlpy"] = verdict(entry)
         out.append(entry)
     return out
 
 
 def verdict(entry: dict[str, Any]) -> str:
-    """``yes`` / ``no``: our mean success >= d3rlpy's; ``n/a`` when a side is missing."""
-    ours, theirs = entry.get("ours"), entry.get("d3rlpy")
-    if not ours or not theirs or not ours.get("success_rate") or not theirs.get("success_rate"):
+    """``yes``: our mean success >= d3rlpy's; ``tie``: below, but the 95 % CI of the
+    difference includes 0; ``no``: below with a CI excluding 0; ``n/a``: a side is missing."""
+    diff = entry.get("difference")
+    if diff is None:
         return "n/a"
-    return "yes" if ours["success_rate"]["mean"] >= theirs["success_rate"]["mean"] else "no"
+    return "yes" if diff["mean"] >= 0 else "tie" if diff["high"] >= 0 else "no"
+
+
+def fmt_diff(stat: dict[str, float] | None) -> str:
+    """``-0.4 [-1.2, +0.6]`` (points) or ``-``."""
+    if not stat:
+        return "-"
+    return f"{100 * stat['mean']:+.1f} [{100 * stat['low']:+.1f}, {100 * stat['high']:+.1f}]"
 
 
 def fmt_rate(stat: dict[str, float] | None, ci: bool = True) -> str:
@@ -402,9 +423,10 @@ def markdown_tables(summary: list[dict[str, Any]]) -> str:
     head = (
         "| task | algo | seeds ours / d3rlpy | success ours [95% CI] | success d3rlpy [95% CI]"
         " | unseen (right) ours | unseen (right) d3rlpy | seen (left) ours"
-        " | seen (left) d3rlpy | ours >= d3rlpy (mean) |"
+        " | seen (left) d3rlpy | ours - d3rlpy (points) [95% CI] | unseen: ours - d3rlpy"
+        " | ours >= d3rlpy (mean) |"
     )
-    lines = [head, "|" + "---|" * 10]
+    lines = [head, "|" + "---|" * 12]
     for e in summary:
         halves = e["task"] == "ood"
         cols = [
@@ -417,6 +439,7 @@ def markdown_tables(summary: list[dict[str, Any]]) -> str:
         for m in ("right_success_rate", "left_success_rate"):
             for source in SOURCES:
                 cols.append(fmt_rate(_get(e, source, m)) if halves else "-")
+        cols += [fmt_diff(e.get("difference")), fmt_diff(e.get("unseen_difference"))]
         cols.append(e["ours_ge_d3rlpy"])
         lines.append("| " + " | ".join(cols) + " |")
     lines += [
@@ -533,7 +556,10 @@ def markdown_report(env: dict[str, Any], summary: list[dict[str, Any]]) -> str:
         "Success rate: mean over seeds with a 95 % percentile-bootstrap CI (3 seeds give a "
         "coarse interval, one seed none). Grad steps/s: ours = steps / the training loop's "
         "wall time, which includes its periodic evaluations (every 1 000 steps on 100 goals); "
-        "d3rlpy = its `fit` loop only (one CPU thread each).",
+        "d3rlpy = its `fit` loop only (one CPU thread each). ours - d3rlpy: difference of the "
+        "means with a 95 % bootstrap CI (seeds of each side resampled independently); verdict "
+        "`yes` when our mean is at least d3rlpy's, `tie` when it is below but the CI includes "
+        "0, `no` when the CI excludes 0.",
         "",
         markdown_tables(summary),
         "",

@@ -256,7 +256,14 @@ def test_summary_and_verdicts():
     assert 0.7 - 1e-9 <= low < 0.8 < high <= 0.9 + 1e-9
     assert bc["d3rlpy"]["success_rate"]["low"] == pytest.approx(0.8)  # no spread, no width
     assert bc["ours_ge_d3rlpy"] == "yes"  # 0.8 >= 0.8 (ties count as yes)
-    assert cells["ood", "iql"]["ours_ge_d3rlpy"] == "no"
+    iql = cells["ood", "iql"]
+    assert iql["difference"]["mean"] == pytest.approx(-0.1)
+    assert iql["difference"]["low"] == pytest.approx(-0.2) and iql["difference"]["high"] <= 0
+    assert iql["unseen_difference"]["mean"] == pytest.approx(-0.1)  # 0.4 .. 0.6 vs 0.6
+    assert iql["ours_ge_d3rlpy"] == ("tie" if iql["difference"]["high"] >= 0 else "no")
+    below = {"mean": -0.1, "low": -0.2, "high": -0.01}
+    assert driver.verdict({"difference": below}) == "no"
+    assert driver.verdict({"difference": {**below, "high": 0.05}}) == "tie"
     assert cells["ood", "cql"]["ours"] is None and cells["ood", "cql"]["ours_ge_d3rlpy"] == "n/a"
     assert bc["d3rlpy"]["steps_per_second"]["mean"] == pytest.approx(50.0)
 
@@ -268,19 +275,20 @@ def test_markdown_tables():
     assert len(success_rows) == 1
     cols = [c.strip() for c in success_rows[0].strip("|").split("|")]
     assert cols[3].startswith("80.0% [") and cols[4] == "80.0% [80.0, 80.0]"
-    assert cols[5:9] == ["-"] * 4 and cols[9] == "yes"  # in_dist: no halves
+    assert cols[5:9] == ["-"] * 4 and cols[11] == "yes"  # in_dist: no halves
+    assert cols[9].startswith("+0.0 [") and cols[10] == "-"  # ours - d3rlpy, points
     ood = [
         c.strip()
         for c in next(ln for ln in lines if ln.startswith("| ood | iql |")).strip("|").split("|")
     ]
     assert ood[3].startswith("70.0%") and ood[5].startswith("50.0%")  # ours, unseen half
     assert ood[6] == "60.0% [60.0, 60.0]" and ood[8] == "90.0% [90.0, 90.0]"
-    assert ood[9] == "no"
+    assert ood[9].startswith("-10.0 [-20.0, ") and ood[11] in ("tie", "no")
     cql = [
         c.strip()
         for c in next(ln for ln in lines if ln.startswith("| ood | cql |")).strip("|").split("|")
     ]
-    assert cql[2] == "- / 1" and cql[3] == "-" and cql[9] == "n/a"
+    assert cql[2] == "- / 1" and cql[3] == "-" and cql[9] == "-" and cql[11] == "n/a"
     speed = next(ln for ln in lines if ln.startswith("| in_dist | bc | 8.00 |"))
     assert speed.endswith("| 50.0 | 50.0 |")
     assert driver.fmt_rate(None) == "-" and driver.fmt_num(None) == "-"
