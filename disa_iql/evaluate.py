@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 
 from disa_iql.runinfo import write_json
 from envs.factory import make_env
-from envs.goals import goal_half, sample_goals
+from envs.goals import goal_half, goal_sector, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
 
@@ -24,10 +24,12 @@ EVAL_GOALS = 500
 
 
 def evaluation_goals(
-    n_goals: int = EVAL_GOALS, seed: int = EVAL_SEED, goal_region: str = "full"
-) -> torch.Tensor:
+    n_goals: int = EVAL_GOALS, seed: int = EVAL_SEED, goal_region: str = "full",
+    radius_range: tuple[float, float] = (0.3, 0.8),
+) -> torch.Tensor:  # fmt: skip
     """The fixed evaluation goals [n_goals, 2] (m), identical on every machine and device."""
-    return sample_goals(n_goals, goal_region, generator=torch.Generator().manual_seed(seed))
+    generator = torch.Generator().manual_seed(seed)
+    return sample_goals(n_goals, goal_region, tuple(radius_range), generator=generator)
 
 
 @dataclass
@@ -62,12 +64,16 @@ def evaluate_policy(
     per_half: bool = False,
     device: torch.device | str = "cpu",
     goal_region: str = "full",
+    radius_range: tuple[float, float] = (0.3, 0.8),
+    per_sector: bool = False,
 ) -> EvalResult:
     """Run ``policy`` once on each evaluation goal, all in one batched env.
 
-    The goals are the first ``n_goals`` of the fixed set of ``goal_region``. With
-    ``per_half`` the metrics are also reported for goals in the left half (x < 0, ``left_``
-    prefix: seen in an ``ood`` dataset) and the right half (``right_`` prefix: unseen).
+    The goals are the first ``n_goals`` of the fixed set of ``goal_region`` and
+    ``radius_range`` (m). With ``per_half`` the metrics are also reported for goals in the left
+    half (x < 0, ``left_`` prefix: seen in an ``ood`` dataset) and the right half (``right_``
+    prefix: unseen); with ``per_sector`` for each 90 degree sector (``sector<k>_`` prefix,
+    :func:`envs.goals.goal_sector`; sector 1 is the ``quarter`` region).
 
     The caller's torch RNG states are left untouched (``fork_rng``), so evaluating during
     training never changes the training trajectory.
@@ -76,13 +82,18 @@ def evaluate_policy(
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         env = make_env({"action_mode": action_mode}, n_goals, max_steps=max_steps,
                        device=device, seed=seed)  # fmt: skip
-        goals = evaluation_goals(n_goals, seed, goal_region).to(device)
+        goals = evaluation_goals(n_goals, seed, goal_region, radius_range).to(device)
         ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)
     if per_half:
         left = goal_half(ep.goals)
         metrics |= episode_metrics(_select(ep, left), "left_")
         metrics |= episode_metrics(_select(ep, ~left), "right_")
+    if per_sector:
+        sector = goal_sector(ep.goals)
+        for k in range(4):
+            if bool((sector == k).any()):
+                metrics |= episode_metrics(_select(ep, sector == k), f"sector{k}_")
     return EvalResult(metrics, ep)
 
 

@@ -13,7 +13,10 @@ GOAL_REGIONS: dict[str, tuple[float, float]] = {
     "full": (0.0, 2.0 * math.pi),
     "left": (math.pi / 2, math.pi),  # x < 0
     "right": (-math.pi / 2, math.pi),  # x > 0
+    "quarter": (math.pi / 2, math.pi / 2),  # x < 0, y > 0: one 90 degree sector (sector 1)
 }
+#: width of the evaluation sectors of :func:`goal_sector`, rad
+SECTOR_WIDTH = math.pi / 2
 
 
 def check_goal_region(region: str) -> str:
@@ -50,6 +53,13 @@ def sample_goals(
     radius = lo + (hi - lo) * u[:, 0]
     angle = start + width * u[:, 1]
     return torch.stack((radius * torch.cos(angle), radius * torch.sin(angle)), -1).to(dtype)
+
+
+def goal_sector(goal: torch.Tensor) -> torch.Tensor:
+    """The 90 degree sector of a goal [..., 2]: 0 for angles in [0, 90), 1 for [90, 180) (the
+    ``quarter`` region), 2 for [180, 270), 3 for [270, 360) degrees; int64 [...]."""
+    angle = torch.atan2(goal[..., 1], goal[..., 0]).remainder(2 * math.pi)
+    return (angle // SECTOR_WIDTH).long().clamp_max(3)
 
 
 def goal_half(goal: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,10 @@ from pathlib import Path
 TINY_DATASET = {"n_episodes": 32, "max_steps": 20, "num_envs": 8, "seed": 0}
 
 
-def make_tiny_dataset(path: Path, goal_region: str = "full", **overrides) -> Path:
+def make_tiny_dataset(
+    path: Path, goal_region: str = "full", radius_range: tuple[float, float] = (0.3, 0.8),
+    **overrides,
+) -> Path:  # fmt: skip
     """Write a small scripted-controller dataset at ``path`` (about a second)."""
     from disa_iql.data import generate_dataset, scripted_source
 
@@ -18,6 +21,7 @@ def make_tiny_dataset(path: Path, goal_region: str = "full", **overrides) -> Pat
     env_kwargs = {
         **source.env_kwargs,
         "goal_region": goal_region,
+        "radius_range": radius_range,
         "max_steps": settings.pop("max_steps"),
     }
     generate_dataset(

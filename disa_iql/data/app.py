@@ -85,7 +85,12 @@ def run(cfg: DictConfig) -> dict:
         path,
         source.make_policy,
         ds.n_episodes,
-        {**source.env_kwargs, "goal_region": ds.goal_region, "max_steps": ds.max_steps},
+        {
+            **source.env_kwargs,
+            "goal_region": ds.goal_region,
+            "max_steps": ds.max_steps,
+            "radius_range": tuple(ds.get("radius_range", (0.3, 0.8))),
+        },  # fmt: skip
         source.description,
         num_envs=cfg.num_envs,
         noise=ExplorationNoise(std=cfg.noise.std, epsilon=cfg.noise.epsilon),

@@ -253,6 +253,7 @@ def _train(
         return evaluate_policy(
             policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
             per_half=task.per_half, device=device, goal_region=task.eval_goal_region,
+            radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector,
         )  # fmt: skip
 
     def log(row: dict[str, Any]) -> None:

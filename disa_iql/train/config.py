@@ -10,7 +10,7 @@ composition. Importing this module registers the schemas and the ``run_tag`` and
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import Any, ClassVar
@@ -37,17 +37,29 @@ class WandbMode(Enum):
 class TaskConfig:
     """An offline task: a dataset and how its policies are evaluated.
 
-    ``goal_region`` and ``action_mode`` must match the dataset's metadata; evaluation goals
-    come from ``eval_goal_region`` (the full annulus for both tasks) and, with ``per_half``,
-    are also scored per half (left = seen in an ``ood`` dataset, right = unseen).
+    ``goal_region``, ``radius_range`` and ``action_mode`` must match the dataset's metadata;
+    evaluation goals come from ``eval_goal_region`` and ``eval_radius_range`` (the full
+    annulus by default) and are also scored per half with ``per_half`` (left = seen in an
+    ``ood`` dataset, right = unseen) and per 90 degree sector with ``per_sector``.
     """
 
     name: str = MISSING
     dataset: str = MISSING  # dataset directory, relative to the launch directory
     goal_region: str = "full"
+    radius_range: list[float] = field(default_factory=lambda: [0.3, 0.8])  # m
     action_mode: str = "paper"
     eval_goal_region: str = "full"
+    eval_radius_range: list[float] = field(default_factory=lambda: [0.3, 0.8])  # m
     per_half: bool = False
+    per_sector: bool = False
+
+
+#: the task keys added after runs were recorded, at their defaults (what those runs had)
+TASK_DEFAULTS = {
+    k: v
+    for k, v in asdict(TaskConfig(name="", dataset="")).items()
+    if k in ("radius_range", "eval_radius_range", "per_sector")
+}
 
 
 @dataclass
@@ -173,7 +185,8 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     """A resolved train config of an earlier layout in today's (a copy; today's unchanged):
     the top-level ``penalty`` moves into ``algo`` for a penalised algorithm and is dropped
     for the others (it was recorded but unused), the unused ``algo.batch_size`` goes, and
-    runs from before ``experiment.precision`` were float32."""
+    runs from before ``experiment.precision`` were float32 and those from before the task's
+    radius and sector keys had their defaults (the full annulus, no sectors)."""
     config = {**config, "algo": dict(config["algo"])}
     penalty = config.pop("penalty", None)
     if penalty is not None and algorithm_spec(config["algo"]["name"]).penalised:
@@ -181,6 +194,8 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     config["algo"].pop("batch_size", None)
     if "experiment" in config:
         config["experiment"] = {"precision": Precision.fp32.value, **config["experiment"]}
+    if "task" in config:
+        config["task"] = {**TASK_DEFAULTS, **config["task"]}
     return config
 
 
@@ -242,12 +257,13 @@ def check_dataset_matches(cfg: Any, metadata: dict) -> None:
     """The dataset must fit the run: the task's env settings (``goal_region``,
     ``action_mode``) equal the dataset's, and a batch is no larger than the dataset."""
     task = cfg.task
-    for key in ("goal_region", "action_mode"):
-        if metadata["env"][key] != task[key]:
+    for key in ("goal_region", "action_mode", "radius_range"):
+        expected = list(task[key]) if key == "radius_range" else task[key]
+        if metadata["env"].get(key, TASK_DEFAULTS.get(key)) != expected:
             raise ConfigError(
-                f"task {task.name!r} expects {key}={task[key]!r} but dataset {task.dataset!r} "
-                f"has {metadata['env'][key]!r}; set task.{key}={metadata['env'][key]} or "
-                "pick the matching dataset"
+                f"task {task.name!r} expects {key}={expected!r} but dataset {task.dataset!r} "
+                f"has {metadata['env'].get(key)!r}; set task.{key}={metadata['env'].get(key)} "
+                "or pick the matching dataset"
             )
     size, batch = int(metadata["n_transitions"]), cfg.experiment.batch_size
     if batch > size:

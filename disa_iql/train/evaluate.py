@@ -58,6 +58,8 @@ def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
         per_half=per_half,
         device=device,
         goal_region=task["eval_goal_region"],
+        radius_range=tuple(task["eval_radius_range"]),
+        per_sector=task["per_sector"],
     )
     seconds = time.perf_counter() - start
     out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"
