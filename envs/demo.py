@@ -11,7 +11,7 @@ import torch
 
 from envs.controllers import ScriptedController
 from envs.factory import make_env
-from envs.goals import sample_goals
+from envs.goals import GOAL_REGIONS, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import run_episodes
 
@@ -20,7 +20,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--n-goals", type=int, default=8, help="episodes, one goal each")
     parser.add_argument("--seed", type=int, default=3407)
-    parser.add_argument("--goal-region", default="full", choices=["full", "left", "right"])
+    parser.add_argument("--goal-region", default="full", choices=sorted(GOAL_REGIONS))
     parser.add_argument("--out", type=Path, default=Path("outputs/scripted"))
     args = parser.parse_args(argv)
 

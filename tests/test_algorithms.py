@@ -113,5 +113,5 @@ def test_bf16_matmuls_keep_float32_parameters_gradients_and_losses(name):
             low = losses[torch.bfloat16][key]
             assert low.dtype == torch.float32, key
             torch.testing.assert_close(low, value, rtol=0.05, atol=0.02, msg=key)
-    terms = [k for k in losses[None] if k.startswith("loss_")]
+    terms = [k for k in losses[None].keys() if k.startswith("loss_")]  # noqa: SIM118 (a TensorDict iterates its batch)
     assert any(not torch.equal(losses[None][k], losses[torch.bfloat16][k]) for k in terms)

@@ -110,7 +110,7 @@ def test_goal_regions(region, check):
 
 
 def test_unknown_goal_region_and_action_mode():
-    with pytest.raises(ValueError, match="valid: \\['full', 'left', 'right'\\]"):
+    with pytest.raises(ValueError, match="valid: \\['full', 'left', 'quarter', 'right'\\]"):
         SoftSnakeEnv(1, goal_region="top")
     with pytest.raises(ValueError, match="unknown action_mode 'three_bias'"):
         SoftSnakeEnv(1, action_mode="three_bias")
