@@ -42,8 +42,9 @@ def torch_rate(
 ) -> float:
     """Env-steps/s of ``SoftSnakeEnv.step`` for B = ``batch`` envs (goals out of reach); the
     warm-up call compiles when ``compile_physics``."""
-    env = SoftSnakeEnv(batch, dtype=dtype, device=device, seed=0, max_steps=10**9,
-                       compile_physics=compile_physics)  # fmt: skip  (never done: no frozen envs)
+    env = SoftSnakeEnv(
+        batch, dtype=dtype, device=device, seed=0, max_steps=10**9, compile_physics=compile_physics
+    )  # fmt: skip  (never done: no frozen envs)
     td = env.reset()
     td["goal"] = torch.full((batch, 2), 50.0, dtype=dtype, device=device)
     td = env.reset(td)

@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from disa_iql.evaluate import EVAL_GOALS, EVAL_SEED, evaluate_policy
 from disa_iql.reproduce.stats import bootstrap_ci, bootstrap_diff
-from disa_iql.runinfo import write_json
+from disa_iql.runinfo import cpu_model, write_json
 from envs.action_scaling import unit_to_action
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -348,6 +348,7 @@ def summarize(records: list[dict[str, Any]], samples: int = 10_000) -> list[dict
     out = []
     for task, algo in cells:
         entry: dict[str, Any] = {"task": task, "algo": algo}
+        values: dict[tuple[str, str], list[float]] = {}  # (source, metric) -> per-seed values
         for source in SOURCES:
             cell = (task, algo, source)
             rows = [r for r in records if (r["task"], r["algo"], r["source"]) == cell]
@@ -356,24 +357,19 @@ def summarize(records: list[dict[str, Any]], samples: int = 10_000) -> list[dict
                 continue
             stats: dict[str, Any] = {"seeds": sorted(r["seed"] for r in rows)}
             for m in (*METRICS, "steps_per_second"):
-                values = [r[m] for r in rows if r.get(m) is not None]
-                if not values:
+                found = values[source, m] = [r[m] for r in rows if r.get(m) is not None]
+                if not found:
                     stats[m] = None
                     continue
-                est = bootstrap_ci(np.array(values, dtype=float), samples=samples)
+                est = bootstrap_ci(np.array(found, dtype=float), samples=samples)
                 stats[m] = {"mean": est.mean, "low": est.low, "high": est.high, "n": est.n}
             entry[source] = stats
         for key, metric in (("difference", "success_rate"),
                             ("unseen_difference", "right_success_rate")):  # fmt: skip
-            sides = [
-                [r[metric] for r in records
-                 if (r["task"], r["algo"], r["source"]) == (task, algo, source)
-                 and r.get(metric) is not None]
-                for source in SOURCES
-            ]  # fmt: skip
+            ours, theirs = (values.get((source, metric)) for source in SOURCES)
             entry[key] = None
-            if all(sides):
-                est = bootstrap_diff(np.array(sides[0]), np.array(sides[1]), samples=samples)
+            if ours and theirs:
+                est = bootstrap_diff(np.array(ours), np.array(theirs), samples=samples)
                 entry[key] = {"mean": est.mean, "low": est.low, "high": est.high}
         entry["ours_ge_d3rlpy"] = verdict(entry)
         out.append(entry)
@@ -477,16 +473,6 @@ def write_runs_csv(path: Path, records: list[dict[str, Any]]) -> Path:
 
 
 # ----------------------------------------------------------------------------- report
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def git_version() -> str:

@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 
 from disa_iql.runinfo import write_json
 from envs.factory import make_env
-from envs.goals import goal_half, goal_sector, sample_goals
+from envs.goals import RADIUS_RANGE, goal_half, goal_sector, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
 
@@ -25,7 +25,7 @@ EVAL_GOALS = 500
 
 def evaluation_goals(
     n_goals: int = EVAL_GOALS, seed: int = EVAL_SEED, goal_region: str = "full",
-    radius_range: tuple[float, float] = (0.3, 0.8),
+    radius_range: tuple[float, float] = RADIUS_RANGE,
 ) -> torch.Tensor:  # fmt: skip
     """The fixed evaluation goals [n_goals, 2] (m), identical on every machine and device."""
     generator = torch.Generator().manual_seed(seed)
@@ -64,7 +64,7 @@ def evaluate_policy(
     per_half: bool = False,
     device: torch.device | str = "cpu",
     goal_region: str = "full",
-    radius_range: tuple[float, float] = (0.3, 0.8),
+    radius_range: tuple[float, float] = RADIUS_RANGE,
     per_sector: bool = False,
 ) -> EvalResult:
     """Run ``policy`` once on each evaluation goal, all in one batched env.

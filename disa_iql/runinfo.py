@@ -1,11 +1,12 @@
-"""What every run saves next to its outputs: code version, config, metrics (JSON/CSV), and
-the names a run directory is made of (:func:`check_name`)."""
+"""What every run saves next to its outputs: code version, machine, config, metrics
+(JSON/CSV), and the names a run directory is made of (:func:`check_name`)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
+import platform
 import secrets
 import subprocess
 from collections.abc import Callable
@@ -34,6 +35,17 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         return __version__
     return f"{__version__}+g{commit}{'-dirty' if dirty else ''}"
+
+
+def cpu_model() -> str:
+    """The CPU model name (``/proc/cpuinfo``; ``platform.processor()`` where there is none)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
 
 
 def check_name(key: str, value: object) -> str:

@@ -15,6 +15,8 @@ GOAL_REGIONS: dict[str, tuple[float, float]] = {
     "right": (-math.pi / 2, math.pi),  # x > 0
     "quarter": (math.pi / 2, math.pi / 2),  # x < 0, y > 0: one 90 degree sector (sector 1)
 }
+#: radii of the goal annulus, m (DESIGN.md 2.3)
+RADIUS_RANGE: tuple[float, float] = (0.3, 0.8)
 #: width of the evaluation sectors of :func:`goal_sector`, rad
 SECTOR_WIDTH = math.pi / 2
 
@@ -39,7 +41,7 @@ def check_radius_range(radius_range: tuple[float, float]) -> tuple[float, float]
 def sample_goals(
     n: int,
     region: str = "full",
-    radius_range: tuple[float, float] = (0.3, 0.8),
+    radius_range: tuple[float, float] = RADIUS_RANGE,
     generator: torch.Generator | None = None,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from envs.goals import RADIUS_RANGE
 from envs.soft_snake import OBS_DIMS, SoftSnakeEnv
 
 GYM_ID = "SoftSnake-v0"
@@ -30,7 +31,7 @@ class SoftSnakeGymEnv(gym.Env):
         self,
         action_mode: str = "paper",
         goal_region: str = "full",
-        radius_range: tuple[float, float] = (0.3, 0.8),
+        radius_range: tuple[float, float] = RADIUS_RANGE,
         max_steps: int = 150,
         dtype: torch.dtype = torch.float64,
         render_mode: str | None = None,

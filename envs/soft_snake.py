@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.errors import EnvInputError
-from envs.goals import check_goal_region, check_radius_range, sample_goals
+from envs.goals import RADIUS_RANGE, check_goal_region, check_radius_range, sample_goals
 from envs.params import SnakeParams
 from envs.physics import Actuation, SnakeDynamics, SnakeState
 
@@ -145,7 +145,7 @@ class SoftSnakeEnv(EnvBase):
         batch_size: int | Sequence[int] = 1,
         action_mode: ActionMode = "paper",
         goal_region: str = "full",
-        radius_range: tuple[float, float] = (0.3, 0.8),
+        radius_range: tuple[float, float] = RADIUS_RANGE,
         max_steps: int = 150,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str = "cpu",

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import pytest
 from hydra import compose, initialize_config_dir
+
+from disa_iql.runinfo import cpu_model
 
 FIXTURE = Path(__file__).resolve().parent / "data" / "golden_smoke.json"
 #: (algorithm, penalty or None): every algorithm, and DiSA-IQL with a count, a value-unit, a
@@ -29,14 +30,6 @@ RUN = ["device=cpu", "logger=csv", "algo.hidden_sizes=[32,32]", "experiment=smok
        "experiment.progress=false", "experiment.steps=60", "experiment.batch_size=32",
        "experiment.log_interval=20", "experiment.eval_interval=30", "experiment.eval_goals=4",
        "experiment.final_eval_goals=8", "experiment.eval_max_steps=40", "seed=3"]  # fmt: skip
-
-
-def cpu_model() -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        return next(ln.split(":", 1)[1].strip() for ln in text.splitlines() if "model name" in ln)
-    except (OSError, StopIteration):
-        return platform.processor()
 
 
 def run_specs(dataset: Path, out: Path) -> dict[str, Any]:

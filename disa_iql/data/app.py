@@ -89,7 +89,7 @@ def run(cfg: DictConfig) -> dict:
             **source.env_kwargs,
             "goal_region": ds.goal_region,
             "max_steps": ds.max_steps,
-            "radius_range": tuple(ds.get("radius_range", (0.3, 0.8))),
+            **({"radius_range": tuple(ds.radius_range)} if "radius_range" in ds else {}),
         },  # fmt: skip
         source.description,
         num_envs=cfg.num_envs,

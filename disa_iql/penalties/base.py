@@ -17,9 +17,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from omegaconf import OmegaConf
 from torch import Tensor, nn
 
-from disa_iql.validation import NON_NEGATIVE, POSITIVE, Bound, bounds_of
+from disa_iql.validation import NON_NEGATIVE, POSITIVE, Bound, check_node
 
 
 @dataclass
@@ -63,9 +64,7 @@ class Penalty(nn.Module):
     def __init__(self, config: PenaltyConfig | None = None, **overrides: Any) -> None:
         super().__init__()
         config = dataclasses.replace(config or self.Config(), **overrides)
-        for key, bound in bounds_of(type(config)).items():
-            if not bound.holds(getattr(config, key)):
-                raise ValueError(f"{key} must be {bound}, got {getattr(config, key)}")
+        check_node("penalty", OmegaConf.structured(config))  # the schema's BOUNDS
         self.config = config
 
     @property

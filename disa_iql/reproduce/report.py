@@ -33,7 +33,7 @@ from disa_iql.reproduce.tables import (
     to_latex,
     to_markdown,
 )
-from disa_iql.runinfo import code_version, write_json
+from disa_iql.runinfo import code_version, cpu_model, write_json
 
 #: the paper's protocol, for the list of this profile's deviations
 PAPER_SETUP = {"episodes": 50_000, "steps": 60_000, "seeds": 5, "cql_actions": 50}
@@ -60,12 +60,7 @@ def display_path(path: Path) -> str:
 
 def machine() -> str:
     """CPU model, core count, OS and torch version of this machine."""
-    model = platform.processor() or "unknown CPU"
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        names = [ln.split(":", 1)[1].strip() for ln in cpuinfo.read_text().splitlines()
-                 if ln.startswith("model name")]  # fmt: skip
-        model = names[0] if names else model
+    model = cpu_model()
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     return (f"{model}, {os.cpu_count()} cores, {gpu}; {platform.system()} {platform.release()}; "
             f"Python {platform.python_version()}, torch {torch.__version__}")  # fmt: skip

@@ -25,6 +25,7 @@ from disa_iql.penalties import available_penalties
 from disa_iql.plugins import load_plugins
 from disa_iql.runinfo import check_name
 from disa_iql.validation import AT_LEAST_ONE, POSITIVE, Bound, check_finite, check_node
+from envs.goals import RADIUS_RANGE
 
 
 class WandbMode(Enum):
@@ -46,10 +47,10 @@ class TaskConfig:
     name: str = MISSING
     dataset: str = MISSING  # dataset directory, relative to the launch directory
     goal_region: str = "full"
-    radius_range: list[float] = field(default_factory=lambda: [0.3, 0.8])  # m
+    radius_range: list[float] = field(default_factory=lambda: list(RADIUS_RANGE))  # m
     action_mode: str = "paper"
     eval_goal_region: str = "full"
-    eval_radius_range: list[float] = field(default_factory=lambda: [0.3, 0.8])  # m
+    eval_radius_range: list[float] = field(default_factory=lambda: list(RADIUS_RANGE))  # m
     per_half: bool = False
     per_sector: bool = False
 
