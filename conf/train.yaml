@@ -1,6 +1,6 @@
 # Offline training: python -m disa_iql.train [task=in_dist|ood] [algo=bc|cql|iql|disa_iql]
 #   [penalty=count|tv|kl|chi2|wasserstein|none  (DiSA-IQL's, in algo.penalty)]
-#   [experiment=default|smoke|paper]
+#   [experiment=default|smoke|paper] [protocol=standard|authors]
 #   [logger=wandb_offline|wandb_online|csv] [seed=0] [device=auto|cpu|cuda]
 # Restarting the same command resumes from the run directory's last checkpoint.
 # Multirun (parallel, joblib): python -m disa_iql.train -m penalty=count,tv,kl seed=0,1,2
@@ -11,6 +11,8 @@ defaults:
   - task: in_dist
   - algo: disa_iql
   - optional penalty: ${algo}
+  - protocol: standard              # standard | authors (DESIGN.md 7)
+  - optional protocol_algo: ${protocol}_${algo}   # an algorithm's own protocol switches
   - logger: wandb_offline
   - experiment: default
   - override hydra/launcher: parallel

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from disa_iql.algorithms.base import Algorithm, register_algorithm
 from disa_iql.algorithms.iql import IQLConfig, build_iql_loss
 from disa_iql.losses import AlphaSchedule, DiSAIQLLoss
 from disa_iql.penalties import CountPenaltyConfig, PenaltyConfig, make_penalty
+from disa_iql.validation import AT_LEAST_ONE, Bound
 
 
 @dataclass
@@ -17,17 +18,24 @@ class DiSAIQLConfig(IQLConfig):
     """IQL's fields plus the penalty (``penalty=<name>`` on the command line; the paper's
     ``count`` by default, its hyperparameters in the penalty's own config)."""
 
+    BOUNDS: ClassVar[dict[str, Bound]] = {"alpha_horizon": AT_LEAST_ONE}
+
     name: str = "disa_iql"
     penalty: PenaltyConfig = field(default_factory=CountPenaltyConfig)
+    # T_max of alpha_t = alpha_0 max(0, 1 - t / T_max), gradient steps; None: the run's
+    # total_steps (alpha reaches 0 at the end); the authors' code uses 1e6 (DESIGN.md 7)
+    alpha_horizon: int | None = None
 
 
 def build_disa_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
-    """DiSA-IQL with ``cfg["penalty"]``; alpha_t anneals over ``total_steps`` gradient steps,
+    """DiSA-IQL with ``cfg["penalty"]``; alpha_t anneals over ``alpha_horizon`` (default:
+    ``total_steps``) gradient steps,
     stepped by :class:`~disa_iql.losses.AlphaSchedule` after the target update."""
     kwargs = dict(cfg["penalty"])
     penalty = make_penalty(kwargs.pop("name"), **kwargs)
+    horizon = cfg["alpha_horizon"] or cfg["total_steps"]
     algo = build_iql_loss(cfg, obs_dim, act_dim, DiSAIQLLoss, penalty=penalty,
-                          total_steps=cfg["total_steps"])  # fmt: skip
+                          total_steps=horizon)  # fmt: skip
     algo.schedules = (*algo.schedules, AlphaSchedule(algo.loss))
     return algo
 

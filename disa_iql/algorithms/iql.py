@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any, ClassVar
 
 from torchrl.objectives import SoftUpdate
@@ -12,6 +13,20 @@ from disa_iql.algorithms.base import Algorithm, CriticConfig, adam, register_alg
 from disa_iql.losses import FusedIQLLoss
 from disa_iql.networks import NetworkConfig, make_actor, make_qvalue, make_value
 from disa_iql.validation import OPEN_UNIT, POSITIVE, Bound
+
+
+class QEstimate(Enum):
+    """The Q(s, a) of the V loss and the actor's advantage (DESIGN.md 7)."""
+
+    min_target = "min_target"  # min over the target ensemble (IQL, TorchRL)
+    mean_online = "mean_online"  # mean of the online ensemble (the authors' DiSA-IQL)
+
+
+class QValueFit(Enum):
+    """What the Q loss regresses on the target (DESIGN.md 7)."""
+
+    per_member = "per_member"  # every ensemble member (IQL, TorchRL)
+    ensemble_mean = "ensemble_mean"  # the ensemble mean (the authors' DiSA-IQL)
 
 
 @dataclass
@@ -26,6 +41,8 @@ class IQLConfig(CriticConfig):
     lr_value: float = 1e-4
     expectile: float = 0.7
     temperature: float = 3.0  # inverse temperature beta; exp-advantage clipped at 100
+    q_estimate: QEstimate = QEstimate.min_target
+    qvalue_fit: QValueFit = QValueFit.per_member
 
 
 def build_iql_loss(
@@ -44,6 +61,8 @@ def build_iql_loss(
         loss_function=cfg["loss_function"],
         temperature=cfg["temperature"],
         expectile=cfg["expectile"],
+        q_estimate=getattr(cfg["q_estimate"], "name", cfg["q_estimate"]),
+        qvalue_fit=getattr(cfg["qvalue_fit"], "name", cfg["qvalue_fit"]),
         **loss_kwargs,
     )
     loss.make_value_estimator(gamma=cfg["gamma"])

@@ -54,12 +54,34 @@ class FusedIQLLoss(IQLLoss):
     ``entropy`` is reported), so the actor, Q and V networks must be the Linear/ReLU MLPs of
     :mod:`disa_iql.networks`.
 
+    Two switches reproduce the authors' DiSA-IQL critic (DESIGN.md 7), both off by default:
+    ``q_estimate="mean_online"`` feeds the mean of the online Q ensemble (detached) to the V
+    loss and the actor's advantage instead of the min of the target ensemble (TorchRL's), and
+    ``qvalue_fit="ensemble_mean"`` regresses the ensemble mean on the target instead of each
+    member (the loss is then one squared error per sample, not a sum over members).
+
     Subclasses change the backup through two hooks: :meth:`_needs_next_value_grad` and
     :meth:`_value_shift` (a detached per-sample amount subtracted from V(s') in the Q target and
     from the actor's advantage).
 
-    The constructor arguments are those of :class:`torchrl.objectives.IQLLoss`.
+    The constructor arguments are those of :class:`torchrl.objectives.IQLLoss`, plus the
+    keyword-only ``q_estimate`` (``min_target`` | ``mean_online``) and ``qvalue_fit``
+    (``per_member`` | ``ensemble_mean``).
     """
+
+    Q_ESTIMATES = ("min_target", "mean_online")
+    QVALUE_FITS = ("per_member", "ensemble_mean")
+
+    def __init__(
+        self, *args, q_estimate: str = "min_target", qvalue_fit: str = "per_member", **kwargs
+    ) -> None:
+        for name, value, valid in (("q_estimate", q_estimate, self.Q_ESTIMATES),
+                                   ("qvalue_fit", qvalue_fit, self.QVALUE_FITS)):  # fmt: skip
+            if value not in valid:
+                raise ValueError(f"{name}={value!r}; valid: {', '.join(valid)}")
+        super().__init__(*args, **kwargs)
+        self.q_estimate = q_estimate
+        self.qvalue_fit = qvalue_fit
 
     @property
     def _needs_next_value_grad(self) -> bool:
@@ -81,6 +103,15 @@ class FusedIQLLoss(IQLLoss):
         self._probabilistic = head_of(self.actor_network) in PROBABILISTIC_HEADS
         self._qvalue_fn = FunctionalMLP(self.qvalue_network)
         self._value_fn = FunctionalMLP(self.value_network)
+
+    def _q_estimate(self, q_input: Tensor, online_q: Tensor) -> Tensor:
+        """The detached Q(s, a) ``[B]`` of the V loss and the advantage: the min of the
+        target ensemble, or the mean of ``online_q`` ``[E, B]`` (``q_estimate``)."""
+        if self.q_estimate == "mean_online":
+            return online_q.detach().mean(0)
+        with torch.no_grad():
+            target_layers = self._qvalue_fn.layers(self.target_qvalue_network_params)
+            return ensemble_forward(target_layers, q_input).squeeze(-1).min(0)[0]
 
     def _next_state_value(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor | None]:
         """V(s') under the (detached) target value parameters, ``[B, 1]``, and optionally its
@@ -109,11 +140,9 @@ class FusedIQLLoss(IQLLoss):
 
         # Q ensembles as batched matmuls over their members: [E, B].
         q_input = cat_keys(tensordict, self.qvalue_network.in_keys)
-        with torch.no_grad():
-            target_layers = self._qvalue_fn.layers(self.target_qvalue_network_params)
-            min_q = ensemble_forward(target_layers, q_input).squeeze(-1).min(0)[0]
         online_layers = self._qvalue_fn.layers(self.qvalue_network_params)
         pred_val = ensemble_forward(online_layers, q_input).squeeze(-1)
+        min_q = self._q_estimate(q_input, pred_val)
 
         obs_v = cat_keys(tensordict, self.value_network.in_keys)
         value = self._value_fn(self.value_network_params, obs_v).squeeze(-1)
@@ -135,9 +164,14 @@ class FusedIQLLoss(IQLLoss):
         target_value = self.value_estimator.value_estimate(
             tensordict, next_value=next_value
         ).squeeze(-1)
-        loss_qvalue = distance_loss(
-            pred_val, target_value.expand_as(pred_val), loss_function=self.loss_function
-        ).sum(0)
+        if self.qvalue_fit == "per_member":
+            loss_qvalue = distance_loss(
+                pred_val, target_value.expand_as(pred_val), loss_function=self.loss_function
+            ).sum(0)
+        else:
+            loss_qvalue = distance_loss(
+                pred_val.mean(0), target_value, loss_function=self.loss_function
+            )
         loss_qvalue = self._reduce_loss(loss_qvalue, tensordict=tensordict)
         td_error = (pred_val - target_value).pow(2).detach()
         tensordict.set(keys.priority, td_error.max(0).values)

@@ -21,7 +21,7 @@ from omegaconf import MISSING, OmegaConf
 
 from disa_iql.algorithms import algorithm_spec, run_tag
 from disa_iql.errors import ConfigError
-from disa_iql.penalties import available_penalties
+from disa_iql.penalties import PENALTY_REGISTRY, available_penalties
 from disa_iql.plugins import load_plugins
 from disa_iql.runinfo import check_name
 from disa_iql.validation import AT_LEAST_ONE, POSITIVE, Bound, check_finite, check_node
@@ -182,17 +182,40 @@ def run_tag_of(algo: Any) -> str:
     return run_tag(name, check_name("algo.penalty.name", algo.penalty.name))
 
 
+#: algorithm and penalty keys added after runs were recorded (their defaults are what those
+#: runs had)
+ALGO_KEYS_ADDED = ("q_estimate", "qvalue_fit", "alpha_horizon")
+PENALTY_KEYS_ADDED = ("kl_form", "unit_counts")
+
+
+def _defaults(config: type, keys: tuple[str, ...]) -> dict[str, Any]:
+    node = OmegaConf.to_container(OmegaConf.structured(config), enum_to_str=True)
+    return {k: node[k] for k in keys if k in node}
+
+
+def upgrade_algo(algo: dict[str, Any]) -> dict[str, Any]:
+    """An ``algo`` node with the keys added since it was recorded, at their defaults."""
+    algo = {**_defaults(algorithm_spec(algo["name"]).config, ALGO_KEYS_ADDED), **algo}
+    penalty = algo.get("penalty")
+    if isinstance(penalty, dict) and penalty.get("name") in PENALTY_REGISTRY:
+        config = PENALTY_REGISTRY[penalty["name"]].Config
+        algo["penalty"] = {**_defaults(config, PENALTY_KEYS_ADDED), **penalty}
+    return algo
+
+
 def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     """A resolved train config of an earlier layout in today's (a copy; today's unchanged):
     the top-level ``penalty`` moves into ``algo`` for a penalised algorithm and is dropped
     for the others (it was recorded but unused), the unused ``algo.batch_size`` goes, and
     runs from before ``experiment.precision`` were float32 and those from before the task's
-    radius and sector keys had their defaults (the full annulus, no sectors)."""
+    radius and sector keys had their defaults (the full annulus, no sectors), as those from
+    before the keys of :data:`ALGO_KEYS_ADDED` and :data:`PENALTY_KEYS_ADDED` had theirs."""
     config = {**config, "algo": dict(config["algo"])}
     penalty = config.pop("penalty", None)
     if penalty is not None and algorithm_spec(config["algo"]["name"]).penalised:
         config["algo"].setdefault("penalty", penalty)
     config["algo"].pop("batch_size", None)
+    config["algo"] = upgrade_algo(config["algo"])
     if "experiment" in config:
         config["experiment"] = {"precision": Precision.fp32.value, **config["experiment"]}
     if "task" in config:
