@@ -61,13 +61,16 @@ train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood s
 multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
 
-.PHONY: reproduce-tables ablate-penalties ablate-baselines
+.PHONY: reproduce-tables ablate-penalties ablate-baselines attribute
 PROFILE ?= default
 reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/REPORT.md (PROFILE=default|smoke|paper)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) $(ARGS)
 
 ablate-penalties: $(STAMP)  ## every penalty x seeds on ood -> results/ABLATION.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=ablation $(ARGS)
+
+attribute: $(STAMP)  ## IQL and DiSA-IQL under the authors' protocol, switch by switch -> results/ATTRIBUTION.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=attribution $(ARGS)
 
 ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/BASELINES.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=baselines $(ARGS)

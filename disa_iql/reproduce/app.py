@@ -1,6 +1,7 @@
 """Hydra entry point of the reproduction (config ``conf/reproduce.yaml``, group ``profile``).
 
-``python -m disa_iql.reproduce [profile=default|smoke|paper] [what=tables|ablation|baselines]``
+``python -m disa_iql.reproduce [profile=default|smoke|paper]
+[what=tables|ablation|baselines|attribution]``
 """
 
 from __future__ import annotations
@@ -14,9 +15,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from disa_iql.algorithms import ALGORITHMS
+from disa_iql.algorithms import ALGORITHMS, algorithm_spec
 from disa_iql.errors import reported_errors
-from disa_iql.reproduce import baselines
+from disa_iql.reproduce import attribution, baselines
 from disa_iql.reproduce.collect import Cell, collect
 from disa_iql.reproduce.config import What  # (importing registers the schemas)
 from disa_iql.reproduce.grid import (
@@ -96,10 +97,60 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
     return check_finished(report, cells)
 
 
+def attribution_study(cfg: DictConfig, command: str) -> Path:
+    """``what=attribution``: the rows of :mod:`disa_iql.reproduce.attribution` (one training
+    multirun per row and algorithm, a row's unflipped algorithm reusing its protocol's runs),
+    then ``ATTRIBUTION.md``."""
+    profile = cfg.profile
+    tasks, seeds = list(profile.attribution_tasks), list(profile.attribution_seeds)
+    algos = [algo_name(a) for a in profile.attribution_algos]
+    if len(algos) != 2 or not algorithm_spec(algos[1]).penalised:
+        raise ReproduceError(
+            f"profile.attribution_algos={list(profile.attribution_algos)}: give two, the "
+            "reference and a penalised algorithm, e.g. [iql, disa_iql]"
+        )
+    try:
+        rows = attribution.study_rows(list(profile.attribution_switches),
+                                      profile.attribution_reverse)  # fmt: skip
+    except ValueError as error:
+        raise ReproduceError(str(error)) from None
+    sweep = sweep_dir(cfg.runs_dir, profile)
+    timing_file = sweep / "attribution" / "wall_time_attribution.json"
+    if not cfg.report_only:
+        ensure_datasets(profile, Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve(),
+                        tasks)  # fmt: skip
+        t0 = time.perf_counter()
+        launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+        for algo, where, overrides in attribution.row_jobs(rows, algos):
+            grid = dict(tasks=tasks, algos=[algo], penalties=[profile.penalty], seeds=seeds)
+            try:
+                for job in training_commands(*launch, **grid, sweep_path=sweep / where,
+                                             overrides=overrides):  # fmt: skip
+                    run_command(job)
+            except ReproduceError as error:
+                print(f"attribution {algo} {' '.join(overrides)} failed: {error}; going on")
+        write_wall_time(timing_file, command, t0)
+    found = attribution.collect_rows(sweep, rows, algos, tasks, seeds, profile.penalty)
+    cells = [c for rr in found for c in rr.by.values()]
+    grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
+    config = OmegaConf.to_container(profile, resolve=True)
+    ctx = ReportContext(config, command, seeds, sweep, grid_timing)
+    out = Path(profile.results_dir).resolve()
+    title = "Attribution: which of the authors' choices carry the DiSA-IQL gain"
+    top = header(title, ctx, cells)
+    report = attribution.write_attribution(out, top, found, tasks, algos, cfg.bootstrap_samples,
+                                           notes(out, "ATTRIBUTION_NOTES.md"))  # fmt: skip
+    text = report.read_text()  # the summary: each task's tables and reading
+    print("\n" + text[text.index(f"## {tasks[0]}") :].split("## Notes")[0].rstrip())
+    return check_finished(report, cells)
+
+
 def reproduce(cfg: DictConfig, command: str) -> Path:
     """Datasets, the training multirun and the report of ``cfg.what``; returns the report."""
     if cfg.what == What.baselines:
         return baseline_study(cfg, command)
+    if cfg.what == What.attribution:
+        return attribution_study(cfg, command)
     profile = cfg.profile
     ablation = cfg.what == What.ablation
     tasks = [profile.ablation_task] if ablation else list(profile.tasks)

@@ -8,6 +8,8 @@ from enum import Enum
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from disa_iql.reproduce.attribution import SWITCH_NAMES
+
 #: every penalty kind of the registry, `none` (alpha = 0) included
 ALL_PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
 
@@ -16,6 +18,7 @@ class What(Enum):
     tables = "tables"
     ablation = "ablation"
     baselines = "baselines"
+    attribution = "attribution"
 
 
 @dataclass
@@ -38,6 +41,14 @@ class ProfileConfig:
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))
     ablation_seeds: list[int] = MISSING
     baseline_seeds: list[int] = field(default_factory=lambda: [0, 1])  # what=baselines
+    # what=attribution (disa_iql/reproduce/attribution.py): [reference, penalised] algorithm,
+    # tasks, seeds, the switches flipped one at a time, and whether to flip them from
+    # `standard` too
+    attribution_algos: list[str] = field(default_factory=lambda: ["iql", "disa_iql"])
+    attribution_tasks: list[str] = field(default_factory=lambda: ["ood"])
+    attribution_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    attribution_switches: list[str] = field(default_factory=lambda: list(SWITCH_NAMES))
+    attribution_reverse: bool = False
 
 
 @dataclass

@@ -24,7 +24,7 @@ CURVES = (
 )
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -52,7 +52,7 @@ def plot_goal_regions(path: Path, tasks: list[str], n_goals: int,
                title=f"{TASK_LABELS.get(task, task)}: {len(goals)} test goals")  # fmt: skip
         ax.legend(loc="lower right", fontsize=7)
         ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path:
@@ -77,7 +77,7 @@ def plot_training_curves(path: Path, by_task: dict[str, list[CellRuns]]) -> Path
             ax.grid(alpha=0.3)
         row[0].legend(fontsize=8)
     fig.suptitle("Periodic evaluation during training (mean over seeds, band: min to max)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes: int) -> Path:
@@ -107,7 +107,7 @@ def plot_trajectories(path: Path, by_task: dict[str, list[CellRuns]], n_episodes
             ax.title.set_fontsize(9)
             ax.grid(alpha=0.3)
     outcome_legend(axes[-1, 0], fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_ablation(path: Path, labels: list[str], groups: dict[str, list[Estimate | None]],
@@ -129,4 +129,4 @@ def plot_ablation(path: Path, labels: list[str], groups: dict[str, list[Estimate
     ax.set(ylabel=ylabel, title=title)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -42,12 +42,24 @@ def bootstrap_diff(
 ) -> Estimate:
     """Percentile bootstrap of ``mean(a) - mean(b)`` for independent samples (seeds of two
     settings), each resampled with replacement; ``n`` is ``min(len(a), len(b))``."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if a.size == 0 or b.size == 0:
-        raise ValueError("bootstrap_diff needs at least one value on each side")
+    return bootstrap_contrast([a, b], [1.0, -1.0], samples, level, seed)
+
+
+def bootstrap_contrast(
+    groups: list[np.ndarray], weights: list[float], samples: int = 10_000, level: float = 0.95,
+    seed: int = 0,
+) -> Estimate:  # fmt: skip
+    """Percentile bootstrap of ``sum_k weights[k] mean(groups[k])`` for independent groups
+    (seeds of different settings), each resampled with replacement; e.g. a difference of
+    differences (DiSA - IQL in one row minus DiSA - IQL in another) with weights
+    ``[1, -1, -1, 1]``. ``n`` is the smallest group's size."""
+    groups = [np.asarray(g, dtype=np.float64) for g in groups]
+    if any(g.size == 0 for g in groups):
+        raise ValueError("bootstrap_contrast needs at least one value in every group")
     rng = np.random.default_rng(seed)
-    diffs = (rng.choice(a, size=(samples, a.size)).mean(axis=1)
-             - rng.choice(b, size=(samples, b.size)).mean(axis=1))  # fmt: skip
+    stats = sum(w * rng.choice(g, size=(samples, g.size)).mean(axis=1)
+                for g, w in zip(groups, weights, strict=True))  # fmt: skip
     tail = 100 * (1 - level) / 2
-    low, high = np.percentile(diffs, [tail, 100 - tail])
-    return Estimate(float(a.mean() - b.mean()), float(low), float(high), min(a.size, b.size))
+    low, high = np.percentile(stats, [tail, 100 - tail])
+    mean = sum(w * g.mean() for g, w in zip(groups, weights, strict=True))
+    return Estimate(float(mean), float(low), float(high), min(g.size for g in groups))

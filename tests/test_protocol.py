@@ -1,0 +1,246 @@
+"""``protocol=standard|authors`` and the attribution study: each switch changes exactly what
+it names (configs composed for real, a real dataset batch, the loss against hand
+computations), the switches together turn one protocol into the other, the study's rows and
+jobs, its report on synthetic runs, and a smoke attribution end to end."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from loss_batches import build, make_batch, make_nets
+from omegaconf import OmegaConf
+from test_reproduce import _reproduce
+from torchrl.objectives import IQLLoss
+
+from disa_iql.data import Preprocess, open_dataset
+from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
+from disa_iql.penalties import CountPenalty, PenaltyInputs
+from disa_iql.reproduce import attribution
+from disa_iql.reproduce.attribution import SWITCHES, Row, row_jobs, study_rows
+from disa_iql.reproduce.collect import Cell, CellRuns, Run
+from disa_iql.train.app import CONFIG_DIR
+
+
+def _config(algo: str, *overrides: str) -> dict:
+    """The resolved train config of ``algo=<algo> *overrides`` (as a run records it)."""
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=[f"algo={algo}", *overrides])
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def _flat(node: dict, prefix: str = "") -> dict[str, object]:
+    out = {}
+    for key, value in node.items():
+        if isinstance(value, dict):
+            out |= _flat(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _diff(a: dict, b: dict) -> set[str]:
+    fa, fb = _flat(a), _flat(b)
+    return {k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k)}
+
+
+def _keys(overrides: tuple[str, ...]) -> set[str]:
+    return {o.split("=", 1)[0] for o in overrides}
+
+
+def _applies(switch, algo: str) -> bool:
+    return not switch.penalised_only or algo == "disa_iql"
+
+
+@pytest.mark.parametrize("algo", ["iql", "disa_iql"])
+def test_all_switches_turn_one_protocol_into_the_other(algo):
+    authors, standard = _config(algo, "protocol=authors"), _config(algo, "protocol=standard")
+    applied = [s for s in SWITCHES if _applies(s, algo)]
+    on = [o for s in applied for o in s.authors]
+    off = [o for s in applied for o in s.standard]
+    assert _config(algo, "protocol=standard", *on) == authors
+    assert _config(algo, "protocol=authors", *off) == standard
+    assert _diff(authors, standard) == {k for s in applied for k in _keys(s.authors)}
+
+
+@pytest.mark.parametrize("switch", SWITCHES, ids=lambda s: s.name)
+@pytest.mark.parametrize("algo", ["iql", "disa_iql"])
+def test_each_switch_changes_exactly_what_it_names(switch, algo):
+    for protocol, flipped in (("authors", switch.standard), ("standard", switch.authors)):
+        row = Row(protocol, switch)
+        base = _config(algo, f"protocol={protocol}")
+        if not _applies(switch, algo):  # the row's runs of this algorithm are the protocol's
+            assert row.overrides(algo) == (f"protocol={protocol}",)
+            assert row.sweep_dir(Path("s"), algo) == Row(protocol).sweep_dir(Path("s"), algo)
+            continue
+        assert row.overrides(algo) == (f"protocol={protocol}", *flipped)
+        assert _diff(base, _config(algo, *row.overrides(algo))) == _keys(flipped)
+
+
+def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(tiny_dataset):
+    reward = next(s for s in SWITCHES if s.name == "reward")
+    standard = _config("iql", "protocol=standard")["preprocess"]
+    flipped = _config("iql", "protocol=standard", *reward.authors)["preprocess"]
+    ds = open_dataset(tiny_dataset)
+    batches = []
+    for prep in (standard, flipped):
+        rb = ds.replay_buffer(64, generator=torch.Generator().manual_seed(0),
+                              preprocess=Preprocess.from_config(prep))  # fmt: skip
+        batches.append(rb.sample())
+    base, authors = batches
+    raw = ds.data[authors["index"]]
+    torch.testing.assert_close(authors["next", "reward"], (raw["next", "reward"] + 1) / 2)
+    for key in base.keys(True, True):
+        if key != ("next", "reward"):
+            torch.testing.assert_close(authors[key], base[key], rtol=0, atol=0)
+
+
+def test_time_limit_switch_alone_ends_the_bootstrap_at_time_outs(tiny_dataset):
+    switch = next(s for s in SWITCHES if s.name == "time_limit")
+    prep = _config("iql", "protocol=standard", *switch.authors)["preprocess"]
+    ds = open_dataset(tiny_dataset)
+    rb = ds.replay_buffer(256, generator=torch.Generator().manual_seed(0),
+                          preprocess=Preprocess.from_config(prep))  # fmt: skip
+    batch = rb.sample()
+    raw = ds.data[batch["index"]]
+    expected = raw["next", "terminated"] | raw["next", "truncated"]
+    assert raw["next", "truncated"].any()
+    assert torch.equal(batch["next", "terminated"], expected)
+
+
+def test_q_function_switch_by_hand():
+    nets, batch = make_nets(), make_batch(batch=16)
+    loss = build(FusedIQLLoss, nets, q_estimate="mean_online", qvalue_fit="ensemble_mean",
+                 reduction="none")  # fmt: skip
+    with torch.no_grad():  # perturb the online critics so online != target
+        for p in loss.qvalue_network_params.values(True, True):
+            p.add_(0.05 * torch.randn_like(p))
+    out = loss(batch.clone())
+    with torch.no_grad():
+        q = torch.stack([
+            _q(loss, params, batch) for params in loss.qvalue_network_params.unbind(0)
+        ])  # fmt: skip
+        actor, _, value_net = nets
+        v = value_net(batch.clone())["state_value"].squeeze(-1)
+        next_v = value_net(batch["next"].clone())["state_value"].squeeze(-1)
+        r = batch["next", "reward"].squeeze(-1)
+        not_term = 1 - batch["next", "terminated"].squeeze(-1).float()
+        target = r + 0.99 * not_term * next_v
+        mean_q = q.mean(0)
+        log_prob = actor.get_dist(batch.clone()).log_prob(batch["action"])
+    torch.testing.assert_close(out["loss_qvalue"], (mean_q - target) ** 2)
+    torch.testing.assert_close(out["loss_value"], IQLLoss.loss_value_diff(mean_q - v, 0.7))
+    expected_actor = -(torch.exp(3.0 * (mean_q - v)).clamp_max(100) * log_prob)
+    torch.testing.assert_close(out["loss_actor"], expected_actor)
+    with pytest.raises(ValueError, match="q_estimate='max'; valid: min_target, mean_online"):
+        build(FusedIQLLoss, nets, q_estimate="max")
+
+
+def _q(loss, params, batch):
+    with params.to_module(loss.qvalue_network):
+        return loss.qvalue_network(batch.clone())["state_action_value"].squeeze(-1)
+
+
+def test_penalty_switch_is_the_constant_alpha_and_reads_no_counts():
+    values = torch.tensor([1.0, 2.0, 9.0, 100.0])
+    inputs = PenaltyInputs(count=values, next_value=torch.zeros(4))
+    authors = CountPenalty(kl_form=True, unit_counts=True)
+    assert not authors.requires_count
+    torch.testing.assert_close(authors(PenaltyInputs(None, torch.zeros(4))), torch.ones(4))
+    kl = CountPenalty(kl_form=True)
+    torch.testing.assert_close(kl(inputs), torch.sqrt(2 / (values + 1)))
+    paper = CountPenalty()
+    assert paper.requires_count
+    torch.testing.assert_close(paper(inputs), torch.log(values) / values)
+    with pytest.raises(ValueError, match="log1p and kl_form"):
+        CountPenalty(kl_form=True, log1p=True)
+
+
+def test_alpha_schedule_switch_sets_the_horizon_not_the_run_length():
+    nets = make_nets()
+    penalty = CountPenalty(kl_form=True, unit_counts=True)
+    loss = build(DiSAIQLLoss, nets, penalty=penalty, total_steps=1_000_000)
+    loss.schedule_step.fill_(20_000)
+    assert loss.alpha == pytest.approx(0.1 * (1 - 0.02))
+    out = loss(make_batch(batch=8).exclude("visit_count"))
+    assert out["penalty"].item() == pytest.approx(0.098)
+    cfg = _config("disa_iql", "protocol=authors", "experiment.steps=500")
+    assert cfg["algo"]["alpha_horizon"] == 1_000_000 and cfg["algo"]["total_steps"] == 500
+
+
+def test_study_rows_and_jobs():
+    rows = study_rows(list(attribution.SWITCH_NAMES), reverse=True)
+    assert [r.label for r in rows[:3]] == ["authors", "standard", "authors, penalty standard"]
+    assert rows[-1].label == "standard, time_limit authors" and len(rows) == 2 + 2 * 6
+    jobs = row_jobs(rows, ["iql", "disa_iql"])
+    iql = [str(w) for a, w, _ in jobs if a == "iql"]
+    assert sorted(iql) == sorted(["attribution/authors", ".",
+                                  "attribution/authors__reward-standard",
+                                  "attribution/authors__time_limit-standard",
+                                  "attribution/standard__reward-authors",
+                                  "attribution/standard__time_limit-authors"])  # fmt: skip
+    assert sum(a == "disa_iql" for a, _, _ in jobs) == len(rows)
+    with pytest.raises(ValueError, match="unknown \\['rewards'\\]"):
+        study_rows(["rewards"], reverse=False)
+
+
+def _runs(algo: str, success: list[float]) -> CellRuns:
+    runs = [Run(seed, Path("."), {"success_rate": s, "right_success_rate": s - 0.02,
+                                  "average_return": 40 * s, "average_steps": 150 - 100 * s},
+                [], 0.0, {}) for seed, s in enumerate(success)]  # fmt: skip
+    return CellRuns(Cell("ood", algo, "count"), runs)
+
+
+def test_reading_names_the_switch_that_carries_the_gain():
+    algos = ["iql", "disa_iql"]
+    temperature = next(s for s in SWITCHES if s.name == "actor_temperature")
+    reward = next(s for s in SWITCHES if s.name == "reward")
+
+    def row(row, iql, disa):
+        return attribution.RowRuns(row, {("ood", "iql"): _runs("iql", iql),
+                                         ("ood", "disa_iql"): _runs("disa_iql", disa)})  # fmt: skip
+
+    found = [
+        row(Row("authors"), [0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),
+        row(Row("standard"), [0.95, 0.96, 0.97], [0.95, 0.96, 0.97]),
+        row(Row("authors", temperature), [0.90, 0.91, 0.92], [0.90, 0.91, 0.92]),
+        row(Row("authors", reward), [0.80, 0.85, 0.90], [0.87, 0.92, 0.97]),
+    ]
+    text = "\n".join(attribution.reading(found, "ood", algos, 2000))
+    assert "`authors`: DiSA-IQL - IQL success +7.0 [+5.7, +8.3] (CI excludes 0)" in text
+    assert "`authors, actor_temperature standard`: the gain changes by -7.0" in text
+    assert re.search(r"`authors, reward standard`: the gain changes by \+0\.0 .*not resolved", text)
+    assert (
+        "removes part of the `authors` gain (CI of the change below 0): `actor_temperature`."
+        in text
+    )
+    assert "IQL all goals: ours 91.0 [90.0, 92.0], the fork 95.1" in text and "outside" in text
+    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    assert "| authors | 91.0 [90.0, 92.0] | 98.0 [97.0, 99.0] | +7.0 [+5.7, +8.3] |" in tables
+
+
+def test_smoke_attribution_end_to_end(tmp_path):
+    study = ("what=attribution", "profile.attribution_switches=[q_function,reward]",
+             "profile.attribution_seeds=[0]")  # fmt: skip
+    output = _reproduce(tmp_path, *study)
+    report = (tmp_path / "results" / "ATTRIBUTION.md").read_text()
+    assert "missing" not in report
+    for label in (
+        "authors",
+        "standard",
+        "authors, q_function standard",
+        "authors, reward standard",
+    ):
+        assert f"| {label} |" in report and f"| {label} |" in output
+    assert "protocol=authors algo.q_estimate=min_target algo.qvalue_fit=per_member" in output
+    png = tmp_path / "results" / "figures" / "attribution_ood.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    csv_rows = (tmp_path / "results" / "attribution_runs.csv").read_text().splitlines()
+    assert len(csv_rows) == 1 + 4 * 2  # 4 rows x 2 algorithms x 1 seed
+    runs = sorted(p.parent.name for p in (tmp_path / "runs").rglob("results.json"))
+    assert len(runs) == 3 + 4  # IQL: authors, standard, reward; DiSA-IQL: every row
+    again = _reproduce(tmp_path, *study, "report_only=true")
+    assert "| authors |" in again and "Reading:" in again
