@@ -13,6 +13,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from disa_iql import __version__
 from disa_iql.errors import ConfigError
 
@@ -77,6 +79,14 @@ def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def machine() -> str:
+    """CPU model, core count, OS and torch version of this machine."""
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return (f"{cpu_model()}, {os.cpu_count()} cores, {gpu}; {platform.system()} "
+            f"{platform.release()}; Python {platform.python_version()}, torch "
+            f"{torch.__version__}")  # fmt: skip
 
 
 def write_json(path: str | Path, data: Any) -> Path:

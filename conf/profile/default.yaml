@@ -12,3 +12,4 @@ data_dir: data/default
 seeds: [0, 1, 2]
 algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
 ablation_seeds: [0, 1, 2]
+ablation_scales: [0.03, 0.1, 0.3, 1, 3]   # the penalty-scale study of `make ablate-penalties`

@@ -15,10 +15,10 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from disa_iql.algorithms import ALGORITHMS, algorithm_spec
+from disa_iql.algorithms import ALGORITHMS, algo_label, algorithm_spec
 from disa_iql.errors import reported_errors
-from disa_iql.reproduce import attribution, baselines
-from disa_iql.reproduce.collect import Cell, collect
+from disa_iql.reproduce import attribution, baselines, penalty_scale
+from disa_iql.reproduce.collect import Cell, CellRuns, collect
 from disa_iql.reproduce.config import What  # (importing registers the schemas)
 from disa_iql.reproduce.grid import (
     SHIPPED_CHECKPOINT,
@@ -145,6 +145,49 @@ def attribution_study(cfg: DictConfig, command: str) -> Path:
     return check_finished(report, cells)
 
 
+def scale_study(cfg: DictConfig, sweep: Path, out: Path) -> tuple[list[str], list[CellRuns]]:
+    """The penalty-scale study of ``what=ablation`` (:mod:`disa_iql.reproduce.penalty_scale`):
+    calibration (once, kept in the sweep dir), one training multirun per point and one for
+    the reference algorithm; returns the report section and the cells."""
+    profile = cfg.profile
+    task, seeds = profile.ablation_task, list(profile.ablation_seeds)
+    algo, ref = algo_name(profile.ablation_algo), algo_name(profile.scale_reference)
+    kinds = list(dict.fromkeys(["count", *profile.scale_penalties]))
+    cal_file = sweep / "penalty_scale" / "calibration.json"
+    base = [f"task={task}", f"experiment={profile.experiment}", "seed=0",
+            f"data_dir={Path(profile.data_dir).resolve()}", *profile.train_overrides]  # fmt: skip
+    stale = not cal_file.exists() or set(kinds) - set(penalty_scale.read_calibration(cal_file))
+    if stale and not cfg.report_only:
+        run_command(penalty_scale.calibration_command(base, kinds, cal_file))
+    if not cal_file.exists():
+        raise ReproduceError(f"no penalty calibration at {cal_file}; run without report_only")
+    try:
+        points = penalty_scale.scale_points(list(profile.scale_penalties),
+                                            list(profile.ablation_scales),
+                                            penalty_scale.read_calibration(cal_file))  # fmt: skip
+    except ValueError as error:
+        raise ReproduceError(str(error)) from None
+    if not cfg.report_only:
+        launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+        jobs = [([ref], [profile.penalty], sweep, ())]
+        jobs += [([algo], [p.penalty], p.sweep_dir(sweep), p.overrides()) for p in points]
+        for algos, penalties, where, overrides in jobs:
+            grid = dict(tasks=[task], algos=algos, penalties=penalties, seeds=seeds)
+            try:
+                for job in training_commands(*launch, **grid, sweep_path=where,
+                                             overrides=overrides):  # fmt: skip
+                    run_command(job)
+            except ReproduceError as error:
+                print(f"penalty scale {' '.join(overrides)} failed: {error}; going on")
+    found = penalty_scale.collect_points(sweep, points, task, algo, seeds)
+    reference = collect(sweep, [Cell(task, ref, profile.penalty)], seeds)
+    ref_runs = next(iter(reference.values()))
+    calibration = json.loads(cal_file.read_text())
+    lines = penalty_scale.section(out, found, ref_runs, algo_label(ref), calibration,
+                                  cfg.bootstrap_samples)  # fmt: skip
+    return lines, [pr.runs for pr in found] + [ref_runs]
+
+
 def reproduce(cfg: DictConfig, command: str) -> Path:
     """Datasets, the training multirun and the report of ``cfg.what``; returns the report."""
     if cfg.what == What.baselines:
@@ -180,7 +223,9 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     if ablation:
         cells = [Cell(tasks[0], algo_name(profile.ablation_algo), p) for p in penalties]
         found = collect(sweep, cells, seeds)
-        report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples)
+        section, scale_cells = scale_study(cfg, sweep, out) if profile.ablation_scales else ([], [])
+        report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples, section)
+        return check_finished(report, [*found.values(), *scale_cells])
     else:
         by_task = {t: list(collect(sweep, [Cell(t, n, profile.penalty) for n in names],
                                    seeds).values()) for t in tasks}  # fmt: skip

@@ -9,6 +9,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from disa_iql.reproduce.attribution import SWITCH_NAMES
+from disa_iql.train.calibrate import SCALE_KINDS
 
 #: every penalty kind of the registry, `none` (alpha = 0) included
 ALL_PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
@@ -40,6 +41,12 @@ class ProfileConfig:
     ablation_task: str = "ood"
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))
     ablation_seeds: list[int] = MISSING
+    # the penalty-scale study of what=ablation (disa_iql/reproduce/penalty_scale.py): nominal
+    # scales (the count penalty's alpha_0; empty: no study), the kinds, and the reference
+    # algorithm drawn as a band
+    ablation_scales: list[float] = field(default_factory=list)
+    scale_penalties: list[str] = field(default_factory=lambda: list(SCALE_KINDS))
+    scale_reference: str = "iql"
     baseline_seeds: list[int] = field(default_factory=lambda: [0, 1])  # what=baselines
     # what=attribution (disa_iql/reproduce/attribution.py): [reference, penalised] algorithm,
     # tasks, seeds, the switches flipped one at a time, and whether to flip them from

@@ -4,14 +4,10 @@
 from __future__ import annotations
 
 import csv
-import os
-import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import torch
 
 from disa_iql.algorithms import algo_label
 from disa_iql.reproduce.collect import CellRuns
@@ -33,7 +29,7 @@ from disa_iql.reproduce.tables import (
     to_latex,
     to_markdown,
 )
-from disa_iql.runinfo import code_version, cpu_model, write_json
+from disa_iql.runinfo import code_version, machine, write_json
 
 #: the paper's protocol, for the list of this profile's deviations
 PAPER_SETUP = {"episodes": 50_000, "steps": 60_000, "seeds": 5, "cql_actions": 50}
@@ -56,14 +52,6 @@ def display_path(path: Path) -> str:
         return str(path.resolve().relative_to(Path.cwd()))
     except ValueError:
         return str(path)
-
-
-def machine() -> str:
-    """CPU model, core count, OS and torch version of this machine."""
-    model = cpu_model()
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return (f"{model}, {os.cpu_count()} cores, {gpu}; {platform.system()} {platform.release()}; "
-            f"Python {platform.python_version()}, torch {torch.__version__}")  # fmt: skip
 
 
 def write_runs_csv(path: Path, cells: list[CellRuns]) -> Path:
@@ -308,8 +296,10 @@ def write_report(out: Path, ctx: ReportContext, by_task: dict[str, list[CellRuns
     return report
 
 
-def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples: int) -> Path:
-    """``ABLATION.md``: DiSA-IQL with each penalty on the ablation task (mean, 95% CI)."""
+def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples: int,
+                   sections: list[str] = ()) -> Path:  # fmt: skip
+    """``ABLATION.md``: DiSA-IQL with each penalty on the ablation task (mean, 95% CI), then
+    ``sections`` (the penalty-scale study's) and the hand-written notes."""
     out.mkdir(parents=True, exist_ok=True)
     labels = [c.cell.penalty for c in cells]
     metrics = [
@@ -349,7 +339,8 @@ def write_ablation(out: Path, ctx: ReportContext, cells: list[CellRuns], samples
         others = ", ".join(f"`{x}`" for x in overlapping) or "no other penalty"
         lines += [f"Highest mean success: `{labels[best]}` ({b.mean:.1f} %); its 95% CI overlaps "
                   f"those of {others}.", ""]  # fmt: skip
-    lines += [f"![ablation]({chart.relative_to(out)})", "", *notes(out, "ABLATION_NOTES.md")]
+    lines += [f"![ablation]({chart.relative_to(out)})", "", *sections,
+              *notes(out, "ABLATION_NOTES.md")]  # fmt: skip
     write_runs_csv(out / "ablation_runs.csv", cells)
     report = out / "ABLATION.md"
     report.write_text("\n".join(lines))
