@@ -61,7 +61,7 @@ train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood s
 multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
 
-.PHONY: reproduce-tables ablate-penalties ablate-baselines attribute
+.PHONY: reproduce-tables ablate-penalties ablate-baselines attribute shifts
 PROFILE ?= default
 reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/REPORT.md (PROFILE=default|smoke|paper)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) $(ARGS)
@@ -71,6 +71,9 @@ ablate-penalties: $(STAMP)  ## every penalty x seeds on ood -> results/ABLATION.
 
 attribute: $(STAMP)  ## IQL and DiSA-IQL under the authors' protocol, switch by switch -> results/ATTRIBUTION.md
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=attribution $(ARGS)
+
+shifts: $(STAMP)  ## every algorithm on in_dist, ood, quarter, radial: seen vs unseen goals -> results/SHIFTS.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=shifts $(ARGS)
 
 ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/BASELINES.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=baselines $(ARGS)

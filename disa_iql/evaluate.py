@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 
 from disa_iql.runinfo import write_json
 from envs.factory import make_env
-from envs.goals import RADIUS_RANGE, goal_half, goal_sector, sample_goals
+from envs.goals import RADIUS_RANGE, goal_half, goal_sector, in_goal_region, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
 
@@ -66,6 +66,7 @@ def evaluate_policy(
     goal_region: str = "full",
     radius_range: tuple[float, float] = RADIUS_RANGE,
     per_sector: bool = False,
+    seen: tuple[str, tuple[float, float]] | None = None,
 ) -> EvalResult:
     """Run ``policy`` once on each evaluation goal, all in one batched env.
 
@@ -73,7 +74,9 @@ def evaluate_policy(
     ``radius_range`` (m). With ``per_half`` the metrics are also reported for goals in the left
     half (x < 0, ``left_`` prefix: seen in an ``ood`` dataset) and the right half (``right_``
     prefix: unseen); with ``per_sector`` for each 90 degree sector (``sector<k>_`` prefix,
-    :func:`envs.goals.goal_sector`; sector 1 is the ``quarter`` region).
+    :func:`envs.goals.goal_sector`; sector 1 is the ``quarter`` region). With ``seen``, a
+    dataset's ``(goal_region, radius_range)``, also for the goals inside it (``seen_``) and
+    outside it (``unseen_``), each where there is one.
 
     The caller's torch RNG states are left untouched (``fork_rng``), so evaluating during
     training never changes the training trajectory.
@@ -94,6 +97,11 @@ def evaluate_policy(
         for k in range(4):
             if bool((sector == k).any()):
                 metrics |= episode_metrics(_select(ep, sector == k), f"sector{k}_")
+    if seen is not None:
+        inside = in_goal_region(ep.goals, seen[0], tuple(seen[1]))
+        for prefix, mask in (("seen_", inside), ("unseen_", ~inside)):
+            if bool(mask.any()):
+                metrics |= episode_metrics(_select(ep, mask), prefix)
     return EvalResult(metrics, ep)
 
 

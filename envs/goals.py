@@ -67,3 +67,17 @@ def goal_sector(goal: torch.Tensor) -> torch.Tensor:
 def goal_half(goal: torch.Tensor) -> torch.Tensor:
     """Which half-plane a goal [..., 2] lies in: True for the left half (x < 0)."""
     return goal[..., 0] < 0
+
+
+def in_goal_region(
+    goal: torch.Tensor, region: str = "full", radius_range: tuple[float, float] = RADIUS_RANGE
+) -> torch.Tensor:
+    """Whether each goal [..., 2] (m) lies in ``region`` and ``radius_range``: the support of
+    :func:`sample_goals` (boundaries included, 1e-6 m / rad of slack); bool [...]."""
+    start, width = GOAL_REGIONS[check_goal_region(region)]
+    lo, hi = check_radius_range(radius_range)
+    goal = goal.double()
+    radius = goal.norm(dim=-1)
+    offset = (torch.atan2(goal[..., 1], goal[..., 0]) - start).remainder(2 * math.pi)
+    in_angle = (offset <= width + 1e-6) | (offset >= 2 * math.pi - 1e-6)
+    return in_angle & (radius >= lo - 1e-6) & (radius <= hi + 1e-6)

@@ -69,6 +69,9 @@ def test_every_algorithm_reproduces_the_metrics_recorded_before_the_move(tiny_da
     assert now.keys() == golden["runs"].keys()
     exact = golden["cpu"] == cpu_model()
     for name, recorded in golden["runs"].items():
+        # metrics added since the fixture (the final evaluation's seen_/unseen_) are additions
+        assert recorded["metrics"].keys() <= now[name]["metrics"].keys()
+        now[name]["metrics"] = {k: now[name]["metrics"][k] for k in recorded["metrics"]}
         if exact:
             assert now[name] == recorded, f"{name}: not bit-identical on {golden['cpu']}"
         else:

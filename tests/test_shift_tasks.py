@@ -4,20 +4,25 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import pytest
 import torch
 from data_helpers import make_tiny_dataset
 from hydra import compose, initialize_config_dir
+from test_reproduce import _reproduce
 
 from disa_iql.data import open_dataset
 from disa_iql.errors import ConfigError
 from disa_iql.evaluate import evaluate_policy, evaluation_goals
+from disa_iql.reproduce.collect import Run
+from disa_iql.reproduce.shifts import seen_unseen
 from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.config import check_dataset_matches
 from envs.controllers import ScriptedController
 from envs.factory import make_env
-from envs.goals import goal_sector
+from envs.goals import GOAL_REGIONS, goal_sector, in_goal_region, sample_goals
 
 
 def _angles_radii(goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -70,3 +75,68 @@ def test_evaluation_on_the_outer_ring_and_per_sector():
     assert sum(counts) == 16
     for k in range(4):
         assert (f"sector{k}_success_rate" in result.metrics) == (counts[k] > 0)
+
+
+@pytest.mark.parametrize("region", ["full", "left", "right", "quarter"])
+def test_in_goal_region_is_the_support_of_the_sampler(region):
+    inside = sample_goals(4000, region, (0.3, 0.55), generator=torch.Generator().manual_seed(0))
+    assert in_goal_region(inside, region, (0.3, 0.55)).all()
+    everywhere = sample_goals(4000, generator=torch.Generator().manual_seed(1))
+    angle, radius = _angles_radii(everywhere.double())
+    start, width = GOAL_REGIONS[region]
+    expected = ((angle - start).remainder(2 * math.pi) < width) | (width >= 2 * math.pi)
+    expected &= radius <= 0.55
+    assert torch.equal(in_goal_region(everywhere, region, (0.3, 0.55)), expected)
+
+
+def test_final_evaluation_splits_seen_and_unseen_goals():
+    env = make_env({}, 1)
+
+    def policy(td):
+        return ScriptedController(env)(td)
+
+    result = evaluate_policy(policy, n_goals=24, max_steps=10, seen=("quarter", (0.3, 0.8)))
+    seen = in_goal_region(result.episodes.goals, "quarter")
+    assert 0 < int(seen.sum()) < 24
+    m = result.metrics
+    expected = result.episodes.success[seen].float().mean().item()
+    assert m["seen_success_rate"] == pytest.approx(expected)
+    n_seen = int(seen.sum())
+    total = m["seen_average_steps"] * n_seen + m["unseen_average_steps"] * (24 - n_seen)
+    assert total / 24 == pytest.approx(m["average_steps"])
+    outer = evaluate_policy(policy, n_goals=8, max_steps=5, radius_range=(0.55, 0.8),
+                            seen=("full", (0.3, 0.55)))  # fmt: skip
+    assert "seen_success_rate" not in outer.metrics and "unseen_success_rate" in outer.metrics
+
+
+def _run(region: str, radii: list[float], **metrics: float) -> Run:
+    config = {"task": {"goal_region": region, "radius_range": radii}}
+    return Run(0, Path("."), metrics, [], 0.0, config)
+
+
+def test_seen_unseen_from_the_metrics_and_for_runs_from_before_them():
+    new = _run("quarter", [0.3, 0.8], success_rate=0.7, seen_success_rate=0.9,
+               unseen_success_rate=0.6)  # fmt: skip
+    assert seen_unseen(new) == pytest.approx({"all": 70.0, "seen": 90.0, "unseen": 60.0,
+                                              "gap": 30.0})  # fmt: skip
+    old_ood = _run("left", [0.3, 0.8], success_rate=0.9, left_success_rate=0.95,
+                   right_success_rate=0.85)  # fmt: skip
+    assert seen_unseen(old_ood) == pytest.approx({"all": 90.0, "seen": 95.0, "unseen": 85.0,
+                                                  "gap": 10.0})  # fmt: skip
+    assert seen_unseen(_run("full", [0.3, 0.8], success_rate=0.99)) == {"all": 99.0, "seen": 99.0}
+    radial = _run("full", [0.3, 0.55], success_rate=0.4, unseen_success_rate=0.4)
+    assert seen_unseen(radial) == {"all": 40.0, "unseen": 40.0}
+
+
+def test_smoke_shifts_end_to_end(tmp_path):
+    output = _reproduce(tmp_path, "what=shifts", "profile.algos=[bc]",
+                        "profile.shift_tasks=[quarter,radial]")  # fmt: skip
+    results = tmp_path / "results"
+    report = (results / "SHIFTS.md").read_text()
+    assert "missing" not in report
+    assert re.search(r"\| quarter \| BC \| \S+ \[.*\] \| \S+ \[.*\] \| \S+ \[.*\] \| [+-]", report)
+    assert re.search(r"\| radial \| BC \| (\S+ \[.*\]) \| - \| \1 \| - \|", report)
+    assert "| quarter | BC |" in output  # the table is the printed summary
+    png = results / "figures" / "shift_severity.png"
+    assert png.read_bytes()[:4] == b"\x89PNG" and "figures/shift_severity.png" in report
+    assert len((results / "shifts_runs.csv").read_text().splitlines()) == 1 + 2 * 2

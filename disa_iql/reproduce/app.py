@@ -1,7 +1,7 @@
 """Hydra entry point of the reproduction (config ``conf/reproduce.yaml``, group ``profile``).
 
 ``python -m disa_iql.reproduce [profile=default|smoke|paper]
-[what=tables|ablation|baselines|attribution]``
+[what=tables|ablation|baselines|attribution|shifts]``
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from disa_iql.algorithms import ALGORITHMS, algo_label, algorithm_spec
 from disa_iql.errors import reported_errors
-from disa_iql.reproduce import attribution, baselines, penalty_scale
+from disa_iql.reproduce import attribution, baselines, penalty_scale, shifts
 from disa_iql.reproduce.collect import Cell, CellRuns, collect
 from disa_iql.reproduce.config import What  # (importing registers the schemas)
 from disa_iql.reproduce.grid import (
@@ -196,7 +196,9 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         return attribution_study(cfg, command)
     profile = cfg.profile
     ablation = cfg.what == What.ablation
+    shift = cfg.what == What.shifts
     tasks = [profile.ablation_task] if ablation else list(profile.tasks)
+    tasks = list(profile.shift_tasks) if shift else tasks
     algos = [profile.ablation_algo] if ablation else list(profile.algos)
     penalties = list(profile.ablation_penalties) if ablation else [profile.penalty]
     seeds = list(profile.ablation_seeds if ablation else profile.seeds)
@@ -226,6 +228,15 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         section, scale_cells = scale_study(cfg, sweep, out) if profile.ablation_scales else ([], [])
         report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples, section)
         return check_finished(report, [*found.values(), *scale_cells])
+    elif shift:
+        found_shifts = shifts.collect_shifts(sweep, tasks, names, profile.penalty, seeds)
+        cells = [sc.runs for sc in found_shifts.values()]
+        top = header("Harder distribution shifts: seen and unseen goals", ctx, cells)
+        report = shifts.write_shifts(out, top, found_shifts, tasks, names, cfg.bootstrap_samples,
+                                     notes(out, "SHIFTS_NOTES.md"))  # fmt: skip
+        print("\n" + "\n".join(shifts.shift_table(found_shifts, tasks, names,
+                                                 cfg.bootstrap_samples)))  # fmt: skip
+        return check_finished(report, cells)
     else:
         by_task = {t: list(collect(sweep, [Cell(t, n, profile.penalty) for n in names],
                                    seeds).values()) for t in tasks}  # fmt: skip

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from disa_iql.algorithms import run_tag
+from disa_iql.train.config import upgrade_config
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,7 @@ class Run:
     metrics: dict[str, float]  # final evaluation (500 goals): success_rate, average_return, ...
     curve: list[dict[str, float]]  # periodic evaluations: step, eval_success_rate, ...
     train_s: float
-    config: dict[str, Any]  # the run's resolved config (``config.json``)
+    config: dict[str, Any]  # the run's resolved config (``config.json``, today's layout)
 
 
 @dataclass
@@ -70,7 +71,7 @@ def read_run(path: Path, seed: int) -> Run | None:
     timing = results.get("timing", {})
     return Run(seed, path, results["metrics"], read_curve(path / "metrics.json"),
                float(timing.get("train_s_this_launch", 0.0)),
-               json.loads((path / "config.json").read_text()))  # fmt: skip
+               upgrade_config(json.loads((path / "config.json").read_text())))  # fmt: skip
 
 
 def collect(sweep_dir: Path, cells: list[Cell], seeds: list[int]) -> dict[Cell, CellRuns]:

@@ -20,6 +20,7 @@ class What(Enum):
     ablation = "ablation"
     baselines = "baselines"
     attribution = "attribution"
+    shifts = "shifts"
 
 
 @dataclass
@@ -56,6 +57,9 @@ class ProfileConfig:
     attribution_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     attribution_switches: list[str] = field(default_factory=lambda: list(SWITCH_NAMES))
     attribution_reverse: bool = False
+    # what=shifts (disa_iql/reproduce/shifts.py): tasks, mildest shift first (profile.algos,
+    # profile.seeds)
+    shift_tasks: list[str] = field(default_factory=lambda: ["in_dist", "ood", "quarter", "radial"])
 
 
 @dataclass

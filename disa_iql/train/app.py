@@ -249,11 +249,11 @@ def _train(
     policy = env_policy(algo, meta, device)
     task, exp = cfg.task, cfg.experiment
 
-    def evaluate(n_goals: int):
+    def evaluate(n_goals: int, seen: tuple | None = None):
         return evaluate_policy(
             policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
             per_half=task.per_half, device=device, goal_region=task.eval_goal_region,
-            radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector,
+            radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector, seen=seen,
         )  # fmt: skip
 
     def log(row: dict[str, Any]) -> None:
@@ -271,7 +271,8 @@ def _train(
         train_loop(algo, buffer, exp, start, lambda n: evaluate(n).metrics, log, save)
         train_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        result = evaluate(exp.final_eval_goals)
+        # the final evaluation also splits the goals by the dataset's region (seen_/unseen_)
+        result = evaluate(exp.final_eval_goals, (task.goal_region, list(task.radius_range)))
         eval_s = time.perf_counter() - t0
         for logger in loggers:
             for key, value in result.metrics.items():

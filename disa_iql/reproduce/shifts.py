@@ -1,0 +1,160 @@
+"""The harder distribution shifts (``what=shifts``): every algorithm of the profile on the
+shift tasks (``in_dist``, ``ood``, ``quarter``, ``radial``), success on the goals the data
+covers (seen) and on the others (unseen).
+
+A goal of a run's final evaluation is *seen* when it lies in the run's dataset region
+(``task.goal_region`` and ``task.radius_range``, :func:`envs.goals.in_goal_region`; the
+training app records ``seen_`` and ``unseen_`` metrics), so the split is the same for every
+task: the right half for ``ood``, the three other sectors for ``quarter``; every
+goal of ``radial`` (evaluated on the outer ring only) is unseen and ``in_dist`` has none.
+The gap is seen minus unseen success of each run, averaged over seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from disa_iql.algorithms import algorithm_spec
+from disa_iql.reproduce.collect import Cell, CellRuns, Run, collect
+from disa_iql.reproduce.figures import save_figure
+from disa_iql.reproduce.stats import Estimate, bootstrap_ci
+from disa_iql.reproduce.tables import format_estimate
+from envs.goals import RADIUS_RANGE
+
+PARTS = ("all", "seen", "unseen")
+
+
+def seen_unseen(run: Run) -> dict[str, float]:
+    """Success rate (%) of ``run`` on all, seen and unseen evaluation goals (a part with no
+    goal is left out), and ``gap`` = seen - unseen when both exist.
+
+    From the ``seen_`` / ``unseen_`` metrics of the final evaluation; runs from before those
+    metrics have them only where the task implies them: all goals seen on the full-annulus
+    data of ``in_dist``, the ``left_`` / ``right_`` halves on the left-half data of ``ood``.
+    """
+    m, task = run.metrics, run.config["task"]
+    out = {"all": 100.0 * m["success_rate"]}
+    legacy = list(task["radius_range"]) == list(RADIUS_RANGE) and "seen_success_rate" not in m
+    if legacy and task["goal_region"] == "full":
+        m = {**m, "seen_success_rate": m["success_rate"]}
+    elif legacy and task["goal_region"] == "left" and "left_success_rate" in m:
+        m = {**m, "seen_success_rate": m["left_success_rate"],
+             "unseen_success_rate": m["right_success_rate"]}  # fmt: skip
+    for part in ("seen", "unseen"):
+        if f"{part}_success_rate" in m:
+            out[part] = 100.0 * m[f"{part}_success_rate"]
+    if "seen" in out and "unseen" in out:
+        out["gap"] = out["seen"] - out["unseen"]
+    return out
+
+
+@dataclass
+class ShiftCell:
+    """One algorithm on one task: its runs and each run's :func:`seen_unseen`."""
+
+    runs: CellRuns
+    parts: list[dict[str, float]]
+
+    def estimate(self, key: str, samples: int) -> Estimate | None:
+        values = [p[key] for p in self.parts if key in p]
+        return bootstrap_ci(np.array(values), samples=samples) if values else None
+
+
+def collect_shifts(sweep: Path, tasks: list[str], algos: list[str], penalty: str,
+                   seeds: list[int]) -> dict[tuple[str, str], ShiftCell]:  # fmt: skip
+    """``(task, algo) -> ShiftCell`` of every finished run of the grid."""
+    out = {}
+    for task in tasks:
+        for algo in algos:
+            cell = Cell(task, algo, penalty)
+            runs = collect(sweep, [cell], seeds)[cell]
+            out[(task, algo)] = ShiftCell(runs, [seen_unseen(r) for r in runs.runs])
+    return out
+
+
+def _cell(sc: ShiftCell, key: str, samples: int) -> str:
+    if not sc.runs.runs:
+        return "missing"
+    e = sc.estimate(key, samples)
+    if e is None:
+        return "-"
+    if key == "gap":
+        return f"{e.mean:+.1f} [{e.low:+.1f}, {e.high:+.1f}]"
+    return format_estimate(e, 1)
+
+
+def shift_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algos: list[str],
+                samples: int) -> list[str]:  # fmt: skip
+    """Markdown: one row per task and algorithm, success on all / seen / unseen goals and the
+    gap (points), mean [95% CI] over seeds."""
+    lines = ["| task | algorithm | all goals (%) | seen (%) | unseen (%) | seen - unseen |",
+             "|---|---|---:|---:|---:|---:|"]  # fmt: skip
+    for task in tasks:
+        for algo in algos:
+            sc = found[(task, algo)]
+            cells = [_cell(sc, k, samples) for k in (*PARTS, "gap")]
+            lines.append(f"| {task} | {algorithm_spec(algo).label} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot(path: Path, found: dict[tuple[str, str], ShiftCell], tasks: list[str],
+         algos: list[str], samples: int) -> Path:  # fmt: skip
+    """Shift severity: per task, each algorithm's success on seen (hollow) and unseen (filled)
+    goals (mean, 95% CI); tasks in the order given (mildest shift first)."""
+    fig = Figure(figsize=(2.2 * len(tasks) + 2, 4.2))
+    ax = fig.subplots()
+    width = 0.8 / len(algos)
+    x = np.arange(len(tasks))
+    for k, algo in enumerate(algos):
+        spec = algorithm_spec(algo)
+        pos = x + (k - (len(algos) - 1) / 2) * width
+        for part, style in (("seen", dict(fill=False, hatch="//")), ("unseen", dict())):
+            est = [found[(t, algo)].estimate(part, samples) for t in tasks]
+            mean = np.array([np.nan if e is None else e.mean for e in est])
+            err = np.array([[0, 0] if e is None else [e.mean - e.low, e.high - e.mean]
+                            for e in est]).T  # fmt: skip
+            offset = -width / 4 if part == "seen" else width / 4
+            ax.bar(pos + offset, mean, width / 2, yerr=err, capsize=2, edgecolor=spec.color,
+                   color=spec.color, label=f"{spec.label} {part}", **style)  # fmt: skip
+    ax.set_xticks(x, tasks)
+    ax.set(ylabel="success rate (%)", title="Shift severity: success on seen (hatched) and "
+           "unseen (filled) goals (mean, 95% CI)")  # fmt: skip
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=len(algos), loc="lower left")
+    return save_figure(fig, path)
+
+
+def write_runs_csv(path: Path, found: dict[tuple[str, str], ShiftCell]) -> Path:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["task", "algo", "seed", *PARTS, "gap"])
+        for (task, algo), sc in found.items():
+            for run, parts in zip(sc.runs.runs, sc.parts, strict=True):
+                writer.writerow(
+                    [task, algo, run.seed, *(parts.get(k, "") for k in (*PARTS, "gap"))]
+                )
+    return path
+
+
+def write_shifts(out: Path, header: list[str], found: dict[tuple[str, str], ShiftCell],
+                 tasks: list[str], algos: list[str], samples: int,
+                 notes: list[str]) -> Path:  # fmt: skip
+    """``SHIFTS.md`` (table, figure) and ``shifts_runs.csv`` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    figure = plot(out / "figures" / "shift_severity.png", found, tasks, algos, samples)
+    lines = [*header, "## Seen and unseen goals", "",
+             "Seen: evaluation goals inside the task's dataset region (`ood`: the left half; "
+             "`quarter`: sector 1, x < 0 and y > 0; `radial`: r in [0.3, 0.55] m, and its "
+             "evaluation covers only [0.55, 0.8] m, so every goal is unseen). The gap is each "
+             "run's seen minus unseen success, in points.", "",
+             *shift_table(found, tasks, algos, samples), "",
+             f"![shift severity]({figure.relative_to(out)})", "", *notes]  # fmt: skip
+    write_runs_csv(out / "shifts_runs.csv", found)
+    report = out / "SHIFTS.md"
+    report.write_text("\n".join(lines))
+    return report
