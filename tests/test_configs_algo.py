@@ -103,7 +103,12 @@ def test_structured_schema_rejects_wrong_types():
 def test_configs_of_the_layout_before_algo_penalty_upgrade():
     old_penalty = {"name": "tv", "alpha_0": 1.0, "c": 0.5}
     old = {"algo": {"name": "disa_iql", "batch_size": 256}, "penalty": old_penalty}
-    added = {"q_estimate": "min_target", "qvalue_fit": "per_member", "alpha_horizon": None}
+    added = {
+        "q_estimate": "min_target",
+        "qvalue_fit": "per_member",
+        "update_order": "joint",
+        "alpha_horizon": None,
+    }
     assert upgrade_config(old) == {"algo": {**added, "name": "disa_iql", "penalty": old_penalty}}
     count = {"name": "count", "alpha_0": 0.1, "num_states": 1e6, "log1p": False}
     before_protocol = upgrade_config({"algo": {"name": "disa_iql", "penalty": count}})

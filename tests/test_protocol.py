@@ -244,3 +244,53 @@ def test_smoke_attribution_end_to_end(tmp_path):
     assert len(runs) == 3 + 4  # IQL: authors, standard, reward; DiSA-IQL: every row
     again = _reproduce(tmp_path, *study, "report_only=true")
     assert "| authors |" in again and "Reading:" in again
+
+
+def _iql(**fields):
+    from disa_iql.algorithms import make_algorithm
+    from disa_iql.algorithms.iql import IQLConfig
+
+    cfg = OmegaConf.to_container(OmegaConf.structured(IQLConfig(hidden_sizes=[32, 32], **fields)),
+                                 enum_to_str=True)  # fmt: skip
+    torch.manual_seed(0)
+    return make_algorithm(cfg, 11, 5)
+
+
+def _params(algo, network: str) -> list[torch.Tensor]:
+    params = getattr(algo.loss, f"{network}_network_params")
+    return [p.detach().clone() for p in params.values(True, True)]
+
+
+def _same(a, b, network: str) -> bool:
+    pairs = zip(_params(a, network), _params(b, network), strict=True)
+    return all(torch.equal(x, y) for x, y in pairs)
+
+
+def test_sequential_update_steps_v_on_the_updated_q_and_the_actor_on_both():
+    batch = make_batch(batch=64).exclude("visit_count")
+    joint = _iql(q_estimate="mean_online")
+    seq = _iql(q_estimate="mean_online", update_order="sequential")
+    assert seq.sequential_terms == ("loss_qvalue", "loss_value", "loss_actor")
+    assert _same(joint, seq, "value") and _same(joint, seq, "actor")  # same initialisation
+    # by hand: one step per term, each on a fresh pass over the networks updated so far
+    manual = _iql(q_estimate="mean_online")
+    for term in seq.sequential_terms:
+        manual._step(manual.loss(batch.clone())[term])
+    joint.update(batch.clone())
+    seq.update(batch.clone())
+    assert all(_same(seq, manual, name) for name in ("qvalue", "value", "actor"))
+    # Q sees the same networks as in the joint step; V sees the new Q, the actor the new V
+    assert _same(seq, joint, "qvalue") and not _same(seq, joint, "value")
+    assert not _same(seq, joint, "actor")
+
+
+def test_extra_row_changes_the_penalised_algorithm_only():
+    rows = study_rows(["reward"], reverse=False, extra=[["algo.update_order=sequential"]])
+    row = rows[-1]
+    assert row.label == "authors + update_order=sequential" and row.is_variant
+    assert row.overrides("disa_iql") == ("protocol=authors", "algo.update_order=sequential")
+    assert row.overrides("iql") == ("protocol=authors",)
+    assert str(row.sweep_dir(Path(), "disa_iql")) == "attribution/authors__update_order-sequential"
+    assert row.sweep_dir(Path(), "iql") == Row("authors").sweep_dir(Path(), "iql")
+    cfg = _config("disa_iql", *row.overrides("disa_iql"))
+    assert cfg["algo"]["update_order"] == "sequential"

@@ -101,24 +101,38 @@ class Algorithm:
     #: ``loss_*`` terms that are logged but not optimised (e.g. CQL's BC warm-start term)
     logged_only: frozenset[str] = frozenset()
     matmul_dtype: torch.dtype | None = None  # None: float32 throughout
+    #: empty: one step on the sum of the terms; else one step per term in this order, each
+    #: term from a fresh pass on the networks the previous steps updated (the authors' IQL
+    #: family: Q, then V, then the actor)
+    sequential_terms: tuple[str, ...] = ()
+
+    def _forward(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.matmul_dtype is None:
+            return self.loss(batch)
+        device = next(self.loss.parameters()).device.type
+        with torch.autocast(device, dtype=self.matmul_dtype):
+            return self.loss(batch)
+
+    def _step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()  # parameters without a gradient are left as they are
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One gradient step on the sum of the ``loss_*`` terms, then every schedule's step;
-        returns the loss terms detached."""
-        if self.matmul_dtype is None:
-            out = self.loss(batch)
+        """One gradient step on the sum of the ``loss_*`` terms (or one per term of
+        ``sequential_terms``), then every schedule's step; returns the loss terms detached
+        (with ``sequential_terms``, each term as its own step saw it)."""
+        if self.sequential_terms:
+            terms = {}
+            for key in self.sequential_terms:
+                out = self._forward(batch)
+                self._step(out[key])
+                terms[key] = out[key]
+            out.update(terms)
         else:
-            device = next(self.loss.parameters()).device.type
-            with torch.autocast(device, dtype=self.matmul_dtype):
-                out = self.loss(batch)
-        total = sum(
-            value
-            for key, value in out.items()
-            if key.startswith("loss_") and key not in self.logged_only
-        )
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.optimizer.step()
+            out = self._forward(batch)
+            self._step(sum(value for key, value in out.items()
+                           if key.startswith("loss_") and key not in self.logged_only))  # fmt: skip
         for schedule in self.schedules:
             schedule.step()
         return out.detach()

@@ -29,6 +29,13 @@ class QValueFit(Enum):
     ensemble_mean = "ensemble_mean"  # the ensemble mean (the authors' DiSA-IQL)
 
 
+class UpdateOrder(Enum):
+    """How one gradient step updates the three networks (DESIGN.md 7)."""
+
+    joint = "joint"  # one pass, the three losses stepped together (IQL, TorchRL)
+    sequential = "sequential"  # Q, then V on the new Q, then the actor on both (the authors')
+
+
 @dataclass
 class IQLConfig(CriticConfig):
     """DESIGN.md 4.2: expectile 0.7, inverse temperature 3, Adam 1e-4."""
@@ -43,6 +50,7 @@ class IQLConfig(CriticConfig):
     temperature: float = 3.0  # inverse temperature beta; exp-advantage clipped at 100
     q_estimate: QEstimate = QEstimate.min_target
     qvalue_fit: QValueFit = QValueFit.per_member
+    update_order: UpdateOrder = UpdateOrder.joint
 
 
 def build_iql_loss(
@@ -67,7 +75,10 @@ def build_iql_loss(
     )
     loss.make_value_estimator(gamma=cfg["gamma"])
     optimizer = adam(loss, cfg, "actor", "qvalue", "value")
-    return Algorithm(cfg["name"], loss, optimizer, actor, (SoftUpdate(loss, tau=cfg["tau"]),))
+    order = getattr(cfg["update_order"], "name", cfg["update_order"])
+    terms = ("loss_qvalue", "loss_value", "loss_actor") if order == "sequential" else ()
+    return Algorithm(cfg["name"], loss, optimizer, actor, (SoftUpdate(loss, tau=cfg["tau"]),),
+                     sequential_terms=terms)  # fmt: skip
 
 
 def build_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:

@@ -110,8 +110,9 @@ def attribution_study(cfg: DictConfig, command: str) -> Path:
             "reference and a penalised algorithm, e.g. [iql, disa_iql]"
         )
     try:
+        extra = [list(e) for e in profile.attribution_extra]
         rows = attribution.study_rows(list(profile.attribution_switches),
-                                      profile.attribution_reverse)  # fmt: skip
+                                      profile.attribution_reverse, extra)  # fmt: skip
     except ValueError as error:
         raise ReproduceError(str(error)) from None
     sweep = sweep_dir(cfg.runs_dir, profile)

@@ -80,12 +80,22 @@ class Row:
 
     protocol: str  # "authors" | "standard"
     flipped: Switch | None = None
+    #: overrides added on top of the protocol for the penalised algorithm only (a
+    #: hypothesis outside the switches, ``profile.attribution_extra``)
+    extra: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
+        if self.extra:
+            return f"{self.protocol} + " + " ".join(o.rsplit(".", 1)[-1] for o in self.extra)
         if self.flipped is None:
             return self.protocol
         return f"{self.protocol}, {self.flipped.name} {self.target}"
+
+    @property
+    def is_variant(self) -> bool:
+        """Whether the row changes its protocol (a flipped switch or extra overrides)."""
+        return self.flipped is not None or bool(self.extra)
 
     @property
     def target(self) -> str:
@@ -93,7 +103,9 @@ class Row:
         return PROTOCOLS[1 - PROTOCOLS.index(self.protocol)]
 
     def flips(self, algo: str) -> bool:
-        """Whether the flipped switch changes ``algo``'s runs (else they are the protocol's)."""
+        """Whether the row changes ``algo``'s runs (else they are the protocol's)."""
+        if self.extra:
+            return algorithm_spec(algo).penalised
         return self.flipped is not None and (
             not self.flipped.penalised_only or algorithm_spec(algo).penalised
         )
@@ -102,28 +114,34 @@ class Row:
         """Training overrides of ``algo`` (a registry name) in this row."""
         if not self.flips(algo):
             return (f"protocol={self.protocol}",)
+        if self.extra:
+            return (f"protocol={self.protocol}", *self.extra)
         assert self.flipped is not None
-        switch = getattr(self.flipped, self.target)
-        return (f"protocol={self.protocol}", *switch)
+        return (f"protocol={self.protocol}", *getattr(self.flipped, self.target))
 
     def sweep_dir(self, sweep: Path, algo: str) -> Path:
         """Where ``algo``'s runs of this row live: the grid's own for ``standard``."""
         if not self.flips(algo):
             return sweep if self.protocol == "standard" else sweep / "attribution" / self.protocol
+        if self.extra:
+            slug = "__".join(o.rsplit(".", 1)[-1].replace("=", "-") for o in self.extra)
+            return sweep / "attribution" / f"{self.protocol}__{slug}"
         assert self.flipped is not None
         return sweep / "attribution" / f"{self.protocol}__{self.flipped.name}-{self.target}"
 
 
-def study_rows(switches: list[str], reverse: bool) -> list[Row]:
+def study_rows(switches: list[str], reverse: bool,
+               extra: list[list[str]] = ()) -> list[Row]:  # fmt: skip
     """``authors``, ``standard``, then ``authors`` with each of ``switches`` flipped, then
-    (``reverse``) ``standard`` with each flipped."""
+    (``reverse``) ``standard`` with each flipped, then ``authors`` plus each of ``extra``."""
     unknown = sorted(set(switches) - set(SWITCH_NAMES))
     if unknown:
         raise ValueError(f"profile.attribution_switches: unknown {unknown}; valid: "
                          f"{', '.join(SWITCH_NAMES)}")  # fmt: skip
     chosen = [s for s in SWITCHES if s.name in switches]
     rows = [Row("authors"), Row("standard"), *(Row("authors", s) for s in chosen)]
-    return rows + ([Row("standard", s) for s in chosen] if reverse else [])
+    rows += [Row("standard", s) for s in chosen] if reverse else []
+    return rows + [Row("authors", extra=tuple(e)) for e in extra]
 
 
 def row_jobs(rows: list[Row], algos: list[str]) -> list[tuple[str, Path, tuple[str, ...]]]:
@@ -268,7 +286,7 @@ def reading(found: list[RowRuns], task: str, algos: list[str], samples: int) -> 
     by_label = {rr.row.label: rr for rr in found}
     out, carriers = [], []
     for rr in found:
-        if rr.row.flipped is None:
+        if not rr.row.is_variant:
             parts = [f"{what} {_signed(g)} ({_verdict(g)})"
                      for what, key in (("success", "success_rate"),
                                        ("unseen half", "right_success_rate"))
@@ -288,7 +306,7 @@ def reading(found: list[RowRuns], task: str, algos: list[str], samples: int) -> 
         out.append(f"`{rr.row.label}`: the gain changes by {_signed(change)} points "
                    f"({_verdict(change)}); {pen} alone {_signed(own)}.")  # fmt: skip
         resolved = change.n >= 2 and (change.low > 0 or change.high < 0)
-        if resolved and rr.row.protocol == "authors" and change.mean < 0:
+        if resolved and rr.row.flipped and rr.row.protocol == "authors" and change.mean < 0:
             carriers.append(rr.row.flipped.name)
     flips = [rr for rr in found if rr.row.flipped is not None and rr.row.protocol == "authors"]
     if flips:
@@ -308,8 +326,11 @@ def plot(path: Path, found: list[RowRuns], task: str, algos: list[str], samples:
         spec = algorithm_spec(algo)
         est = [_ci(_values(rr.by[(task, algo)], "success_rate", 100.0), samples) for rr in found]
         _bars(left, y + (0.2 - 0.4 * k), est, 0.38, spec.label, spec.color)
-    left.set(xlabel="success rate (%)", title=f"{task}: success per row (mean, 95% CI)")
-    left.legend(fontsize=8, loc="lower left")
+    lows = [e.low for rr in found for a in algos
+            if (e := _ci(_values(rr.by[(task, a)], "success_rate", 100.0), samples))]  # fmt: skip
+    left.set(xlabel="success rate (%)", title=f"{task}: success per row (mean, 95% CI)",
+             xlim=(max(0.0, min(lows, default=0.0) - 5.0), 100.0))  # fmt: skip
+    left.legend(fontsize=8, loc="best")
     for key, offset, name in (("success_rate", 0.2, "all goals"),
                               ("right_success_rate", -0.2, "unseen half")):  # fmt: skip
         est = [gain(rr, task, algos, key, samples) for rr in found]
@@ -317,6 +338,9 @@ def plot(path: Path, found: list[RowRuns], task: str, algos: list[str], samples:
             _bars(right, y + offset, est, 0.38, name, None)
     ref, pen = (algo_label(a) for a in algos)
     right.axvline(0, color="k", lw=0.8)
+    if task == "ood" and all(a in AUTHORS_FORK_OOD for a in algos):
+        fork = np.mean(AUTHORS_FORK_OOD[algos[1]][0]) - np.mean(AUTHORS_FORK_OOD[algos[0]][0])
+        right.axvline(fork, color="tab:blue", ls="--", lw=1, label="authors' fork, all goals")
     right.set(xlabel=f"{pen} - {ref} (points)", title="gain per row (mean, 95% CI)")
     right.legend(fontsize=8, loc="lower right")
     left.set_yticks(y, labels)
@@ -371,7 +395,8 @@ def write_attribution(out: Path, header: list[str], found: list[RowRuns], tasks:
         "(DESIGN.md 7); `standard`: the project's defaults; `authors, <switch> standard`: "
         "`authors` with that one switch set to the project's choice (`standard, <switch> "
         "authors`: the reverse). A switch only DiSA-IQL reads leaves its row's IQL runs those "
-        "of the protocol. The gain is DiSA-IQL minus IQL in points, with the 95% bootstrap "
+        "of the protocol; an `authors + <overrides>` row changes DiSA-IQL only (a hypothesis "
+        "beyond the switches). The gain is DiSA-IQL minus IQL in points, with the 95% bootstrap "
         "CI over seeds; the change of the gain is a difference of differences.", "",
         *switch_table(rows), "",
     ]  # fmt: skip

@@ -57,6 +57,8 @@ class ProfileConfig:
     attribution_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     attribution_switches: list[str] = field(default_factory=lambda: list(SWITCH_NAMES))
     attribution_reverse: bool = False
+    # extra rows: `authors` plus these overrides, for the penalised algorithm only
+    attribution_extra: list[list[str]] = field(default_factory=list)
     # what=shifts (disa_iql/reproduce/shifts.py): tasks, mildest shift first (profile.algos,
     # profile.seeds)
     shift_tasks: list[str] = field(default_factory=lambda: ["in_dist", "ood", "quarter", "radial"])

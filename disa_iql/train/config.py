@@ -184,7 +184,7 @@ def run_tag_of(algo: Any) -> str:
 
 #: algorithm and penalty keys added after runs were recorded (their defaults are what those
 #: runs had)
-ALGO_KEYS_ADDED = ("q_estimate", "qvalue_fit", "alpha_horizon")
+ALGO_KEYS_ADDED = ("q_estimate", "qvalue_fit", "update_order", "alpha_horizon")
 PENALTY_KEYS_ADDED = ("kl_form", "unit_counts")
 
 
