@@ -43,7 +43,9 @@ def test_each_algorithm_trains_and_writes_results(tiny_dataset, tmp_path, algo):
     results = run(compose_train(tiny_dataset, algo=algo), tmp_path)
     for name in RUN_FILES:
         assert (tmp_path / name).is_file(), name
-    assert set(results["metrics"]) == METRICS
+    # the full-annulus data covers every evaluation goal: all of them are seen
+    assert set(results["metrics"]) == METRICS | {f"seen_{m}" for m in METRICS}
+    assert results["metrics"]["seen_success_rate"] == results["metrics"]["success_rate"]
     assert all(torch.isfinite(torch.tensor(list(results["final_losses"].values()))))
     rows = read_json(tmp_path / "metrics.json")
     assert [r["step"] for r in rows] == [50, 100, 150, 200]
@@ -61,6 +63,10 @@ def test_ood_task_reports_each_half(ood_dataset, tmp_path):
     results = run(compose_train(ood_dataset, "task=ood", algo="iql"), tmp_path)
     for half in ("left_", "right_"):
         assert {f"{half}{m}" for m in METRICS} <= set(results["metrics"])
+    for half, part in (("left_", "seen_"), ("right_", "unseen_")):  # the data's region: x < 0
+        assert (
+            results["metrics"][f"{part}success_rate"] == results["metrics"][f"{half}success_rate"]
+        )
     assert "eval_right_success_rate" in read_json(tmp_path / "metrics.json")[1]
 
 

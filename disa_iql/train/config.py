@@ -210,12 +210,13 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     runs from before ``experiment.precision`` were float32 and those from before the task's
     radius and sector keys had their defaults (the full annulus, no sectors), as those from
     before the keys of :data:`ALGO_KEYS_ADDED` and :data:`PENALTY_KEYS_ADDED` had theirs."""
-    config = {**config, "algo": dict(config["algo"])}
+    config = dict(config)
     penalty = config.pop("penalty", None)
-    if penalty is not None and algorithm_spec(config["algo"]["name"]).penalised:
-        config["algo"].setdefault("penalty", penalty)
-    config["algo"].pop("batch_size", None)
-    config["algo"] = upgrade_algo(config["algo"])
+    if "algo" in config:
+        algo = {k: v for k, v in config["algo"].items() if k != "batch_size"}
+        if penalty is not None and algorithm_spec(algo["name"]).penalised:
+            algo.setdefault("penalty", penalty)
+        config["algo"] = upgrade_algo(algo)
     if "experiment" in config:
         config["experiment"] = {"precision": Precision.fp32.value, **config["experiment"]}
     if "task" in config:
