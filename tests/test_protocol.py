@@ -187,10 +187,13 @@ def test_study_rows_and_jobs():
         study_rows(["rewards"], reverse=False)
 
 
-def _runs(algo: str, success: list[float]) -> CellRuns:
-    runs = [Run(seed, Path("."), {"success_rate": s, "right_success_rate": s - 0.02,
-                                  "average_return": 40 * s, "average_steps": 150 - 100 * s},
-                [], 0.0, {}) for seed, s in enumerate(success)]  # fmt: skip
+def _runs(algo: str, success: list[float], where: str = ".") -> CellRuns:
+    def metrics(s: float) -> dict[str, float]:
+        return {"success_rate": s, "right_success_rate": s - 0.02, "average_return": 40 * s,
+                "average_steps": 150 - 100 * s}  # fmt: skip
+
+    runs = [Run(seed, Path(where) / f"{algo}_seed{seed}", metrics(s), [], 0.0, {})
+            for seed, s in enumerate(success)]  # fmt: skip
     return CellRuns(Cell("ood", algo, "count"), runs)
 
 
@@ -199,9 +202,10 @@ def test_reading_names_the_switch_that_carries_the_gain():
     temperature = next(s for s in SWITCHES if s.name == "actor_temperature")
     reward = next(s for s in SWITCHES if s.name == "reward")
 
-    def row(row, iql, disa):
-        return attribution.RowRuns(row, {("ood", "iql"): _runs("iql", iql),
-                                         ("ood", "disa_iql"): _runs("disa_iql", disa)})  # fmt: skip
+    def row(row, iql, disa):  # runs live where the study puts them (IQL's may be shared)
+        values = {"iql": iql, "disa_iql": disa}
+        runs = {a: _runs(a, v, str(row.sweep_dir(Path(), a))) for a, v in values.items()}
+        return attribution.RowRuns(row, {("ood", a): r for a, r in runs.items()})
 
     found = [
         row(Row("authors"), [0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),

@@ -205,11 +205,19 @@ def gain(rr: RowRuns, task: str, algos: list[str], key: str, samples: int) -> Es
 
 def gain_change(rr: RowRuns, base: RowRuns, task: str, algos: list[str], key: str,
                 samples: int) -> Estimate | None:  # fmt: skip
-    """(penalised - reference) in ``rr`` minus the same in ``base``, points, with its CI."""
-    groups = [_values(r.by[(task, a)], key, 100.0) for r in (rr, base) for a in algos]
+    """(penalised - reference) in ``rr`` minus the same in ``base``, points, with its CI.
+    Where both rows share the reference's runs (a switch only the penalised algorithm
+    reads), the reference cancels exactly and only the penalised difference is resampled."""
+    ref, pen = algos
+    shared = [r.path for r in rr.by[(task, ref)].runs] == [
+        r.path for r in base.by[(task, ref)].runs
+    ]
+    used = (pen,) if shared else (ref, pen)
+    groups = [_values(r.by[(task, a)], key, 100.0) for r in (rr, base) for a in used]
     if any(g.size == 0 for g in groups):
         return None
-    return bootstrap_contrast(groups, [-1.0, 1.0, 1.0, -1.0], samples=samples)
+    weights = [1.0, -1.0] if shared else [-1.0, 1.0, 1.0, -1.0]
+    return bootstrap_contrast(groups, weights, samples=samples)
 
 
 def _signed(e: Estimate | None, decimals: int = 1) -> str:
