@@ -13,3 +13,5 @@ seeds: [0, 1, 2]
 algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
 ablation_seeds: [0, 1, 2]
 ablation_scales: [0.03, 0.1, 0.3, 1, 3]   # the penalty-scale study of `make ablate-penalties`
+# `make attribute`: beyond the switches, DiSA-IQL under `authors` with the authors' update order
+attribution_extra: [["algo.update_order=sequential"]]
