@@ -284,6 +284,15 @@ def fork_check(rr: RowRuns, task: str, algos: list[str], samples: int) -> list[s
             out.append(f"{algo_label(algo)} {what}: ours {format_estimate(e, 1)}, the fork "
                        f"{fork_mean:.1f} (seeds {fork[0]:.1f}, {fork[1]:.1f}): {inside} our "
                        "CI.")  # fmt: skip
+    if all(a in AUTHORS_FORK_OOD for a in algos):
+        for i, (what, key) in enumerate((("all goals", "success_rate"),
+                                         ("unseen half", "right_success_rate"))):  # fmt: skip
+            g = gain(rr, task, algos, key, samples)
+            fork = np.mean(AUTHORS_FORK_OOD[algos[1]][i]) - np.mean(AUTHORS_FORK_OOD[algos[0]][i])
+            if g is not None:
+                inside = "inside" if g.low <= fork <= g.high else "outside"
+                out.append(f"Gain, {what}: ours {_signed(g)}, the fork {fork:+.1f}: {inside} "
+                           "our CI.")  # fmt: skip
     return out
 
 
