@@ -50,6 +50,7 @@ def test_points_put_every_kind_on_the_count_scale():
     with pytest.raises(ValueError, match="unknown \\['hellinger'\\]"):
         scale_points(["hellinger"], [1.0], means)
     log1p = ScalePoint("count_log1p", 0.3, 0.3)
+    assert log1p.overrides() == ("algo.penalty.log1p=true", "algo.penalty.alpha_0=0.3")
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("train", overrides=["algo=disa_iql", f"penalty={log1p.penalty}",
                                           *log1p.overrides()])  # fmt: skip

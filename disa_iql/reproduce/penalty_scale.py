@@ -48,8 +48,7 @@ class ScalePoint:
     def overrides(self) -> tuple[str, ...]:
         """The ``algo.penalty.*`` overrides of this point (``penalty=`` is :attr:`penalty`)."""
         fields = {**SCALE_KINDS[self.kind][1], "alpha_0": self.alpha_0}
-        return tuple(f"algo.penalty.{k}={str(v).lower() if isinstance(v, bool) else v!r}"
-                     for k, v in fields.items())  # fmt: skip
+        return tuple(f"algo.penalty.{k}={_override_value(v)}" for k, v in fields.items())
 
     def is_default(self) -> bool:
         """Whether this point is its penalty's default config (the ablation's own run)."""
@@ -60,6 +59,11 @@ class ScalePoint:
         if self.is_default():
             return sweep
         return sweep / "penalty_scale" / f"{self.kind}-{self.nominal:g}"
+
+
+def _override_value(value: bool | float) -> str:
+    """``value`` as Hydra's override grammar reads it (``true``, ``0.3``)."""
+    return str(value).lower() if isinstance(value, bool) else repr(value)
 
 
 def calibration_command(overrides: list[str], kinds: list[str], out: Path) -> list[str]:
