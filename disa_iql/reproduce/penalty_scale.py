@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 from disa_iql.penalties import PENALTY_REGISTRY
 from disa_iql.reproduce.collect import Cell, CellRuns, collect
 from disa_iql.reproduce.figures import save_figure
-from disa_iql.reproduce.stats import Estimate, bootstrap_ci
+from disa_iql.reproduce.stats import Estimate, bootstrap_ci, bootstrap_diff
 from disa_iql.reproduce.tables import format_estimate
 from disa_iql.train.calibrate import SCALE_KINDS
 
@@ -133,21 +133,24 @@ def scale_table(found: list[PointRuns], reference: CellRuns, ref_label: str,
 
 def reading(found: list[PointRuns], reference: CellRuns, ref_label: str,
             samples: int) -> list[str]:  # fmt: skip
-    """Per kind: its best scale, and whether any scale's CI lies above or below the
-    reference's CI (generated from the numbers)."""
-    ref = _estimate(reference, "success_rate", samples)
+    """Per kind: its best scale, and the scales whose difference from the reference (95%
+    bootstrap CI of the difference of means) lies above or below 0 (generated)."""
+    if not reference.runs:
+        return []
+    ref = reference.values("success_rate") * 100.0
     out = []
     for kind in dict.fromkeys(pr.point.kind for pr in found):
-        rows = [(pr.point, e) for pr in found if pr.point.kind == kind
-                if (e := _estimate(pr.runs, "success_rate", samples)) is not None]  # fmt: skip
-        if not rows or ref is None:
+        rows = [(pr.point, pr.runs.values("success_rate") * 100.0) for pr in found
+                if pr.point.kind == kind and pr.runs.runs]  # fmt: skip
+        if not rows:
             continue
-        best_point, best = max(rows, key=lambda r: r[1].mean)
-        above = [f"{p.nominal:g}" for p, e in rows if e.low > ref.high]
-        below = [f"{p.nominal:g}" for p, e in rows if e.high < ref.low]
+        diffs = [(p, bootstrap_diff(v, ref, samples=samples)) for p, v in rows]
+        best, d = max(diffs, key=lambda r: r[1].mean)
+        above = [f"{p.nominal:g}" for p, e in diffs if e.n >= 2 and e.low > 0]
+        below = [f"{p.nominal:g}" for p, e in diffs if e.n >= 2 and e.high < 0]
         out.append(
-            f"`{kind}`: best mean at scale {best_point.nominal:g} ({format_estimate(best, 1)}; "
-            f"{ref_label} {format_estimate(ref, 1)}); CI above {ref_label}'s at "
+            f"`{kind}`: best mean at scale {best.nominal:g}, {d.mean:+.1f} [{d.low:+.1f}, "
+            f"{d.high:+.1f}] points from {ref_label}; resolved above {ref_label} at "
             f"{', '.join(above) or 'no scale'}, below at {', '.join(below) or 'no scale'}."
         )
     return out
