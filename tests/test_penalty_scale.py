@@ -59,6 +59,7 @@ def test_points_put_every_kind_on_the_count_scale():
     assert not ScalePoint("tv", 0.1, 0.97).is_default() and ScalePoint("tv", 1, 1.0).is_default()
 
 
+@pytest.mark.slow  # about a minute; the attribution smoke study runs by default
 def test_smoke_penalty_scale_study_end_to_end(tmp_path):
     study = ("what=ablation", "profile.ablation_penalties=[count]",
              "profile.ablation_scales=[0.1,1]", "profile.scale_penalties=[count,tv]")  # fmt: skip

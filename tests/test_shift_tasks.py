@@ -128,6 +128,7 @@ def test_seen_unseen_from_the_metrics_and_for_runs_from_before_them():
     assert seen_unseen(radial) == {"all": 40.0, "unseen": 40.0}
 
 
+@pytest.mark.slow  # about a minute; the attribution smoke study runs by default
 def test_smoke_shifts_end_to_end(tmp_path):
     output = _reproduce(tmp_path, "what=shifts", "profile.algos=[bc]",
                         "profile.shift_tasks=[quarter,radial]")  # fmt: skip
