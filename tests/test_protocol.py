@@ -22,7 +22,7 @@ from disa_iql.penalties import CountPenalty, PenaltyInputs
 from disa_iql.reproduce import attribution
 from disa_iql.reproduce.attribution import SWITCHES, Row, row_jobs, study_rows
 from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.train.app import CONFIG_DIR
+from disa_iql.train.app import CONFIG_DIR, _flatten
 
 
 def _config(algo: str, *overrides: str) -> dict:
@@ -32,18 +32,8 @@ def _config(algo: str, *overrides: str) -> dict:
     return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
 
 
-def _flat(node: dict, prefix: str = "") -> dict[str, object]:
-    out = {}
-    for key, value in node.items():
-        if isinstance(value, dict):
-            out |= _flat(value, f"{prefix}{key}.")
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def _diff(a: dict, b: dict) -> set[str]:
-    fa, fb = _flat(a), _flat(b)
+    fa, fb = _flatten(a), _flatten(b)
     return {k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k)}
 
 

@@ -60,6 +60,18 @@ def check_finished(report: Path, cells: list) -> Path:
     return report
 
 
+def run_jobs(cfg: DictConfig, jobs: list[tuple[str, dict, Path, tuple[str, ...]]]) -> None:
+    """The training multiruns of each ``(label, grid, sweep dir, overrides)`` of a study; a
+    job that fails is reported and the others go on (the report lists what is missing)."""
+    launch = (cfg.profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+    for label, grid, where, overrides in jobs:
+        try:
+            for job in training_commands(*launch, **grid, sweep_path=where, overrides=overrides):
+                run_command(job)
+        except ReproduceError as error:
+            print(f"{label} failed: {error}; going on")
+
+
 def baseline_study(cfg: DictConfig, command: str) -> Path:
     """``what=baselines``: every variant of :mod:`disa_iql.reproduce.baselines` on every task
     (one training multirun per variant), then ``BASELINES.md``."""
@@ -71,18 +83,11 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
         ensure_datasets(profile, Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve(),
                         tasks)  # fmt: skip
         t0 = time.perf_counter()
-        for algo, variants in baselines.VARIANTS.items():
-            for v in variants:
-                where = baselines.variant_sweep_dir(sweep, v)
-                grid = dict(tasks=v.run_tasks(tasks), algos=[algo], penalties=[profile.penalty],
-                            seeds=seeds)  # fmt: skip
-                launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
-                try:
-                    for job in training_commands(*launch, **grid, sweep_path=where,
-                                                 overrides=v.overrides):  # fmt: skip
-                        run_command(job)
-                except ReproduceError as error:
-                    print(f"variant {algo} / {v.label} failed: {error}; going on")
+        jobs = [(f"variant {algo} / {v.label}",
+                 dict(tasks=v.run_tasks(tasks), algos=[algo], penalties=[profile.penalty],
+                      seeds=seeds), baselines.variant_sweep_dir(sweep, v), v.overrides)
+                for algo, variants in baselines.VARIANTS.items() for v in variants]  # fmt: skip
+        run_jobs(cfg, jobs)
         write_wall_time(timing_file, command, t0)
     found = baselines.collect_variants(sweep, tasks, seeds, profile.penalty)
     cells = [c for vr in found for c in vr.by_task.values()]
@@ -121,15 +126,11 @@ def attribution_study(cfg: DictConfig, command: str) -> Path:
         ensure_datasets(profile, Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve(),
                         tasks)  # fmt: skip
         t0 = time.perf_counter()
-        launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
-        for algo, where, overrides in attribution.row_jobs(rows, algos):
-            grid = dict(tasks=tasks, algos=[algo], penalties=[profile.penalty], seeds=seeds)
-            try:
-                for job in training_commands(*launch, **grid, sweep_path=sweep / where,
-                                             overrides=overrides):  # fmt: skip
-                    run_command(job)
-            except ReproduceError as error:
-                print(f"attribution {algo} {' '.join(overrides)} failed: {error}; going on")
+        grid = dict(tasks=tasks, penalties=[profile.penalty], seeds=seeds)
+        jobs = [(f"attribution {algo} {' '.join(overrides)}", {**grid, "algos": [algo]},
+                 sweep / where, overrides)
+                for algo, where, overrides in attribution.row_jobs(rows, algos)]  # fmt: skip
+        run_jobs(cfg, jobs)
         write_wall_time(timing_file, command, t0)
     found = attribution.collect_rows(sweep, rows, algos, tasks, seeds, profile.penalty)
     cells = [c for rr in found for c in rr.by.values()]
@@ -169,17 +170,19 @@ def scale_study(cfg: DictConfig, sweep: Path, out: Path) -> tuple[list[str], lis
     except ValueError as error:
         raise ReproduceError(str(error)) from None
     if not cfg.report_only:
-        launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
-        jobs = [([ref], [profile.penalty], sweep, ())]
-        jobs += [([algo], [p.penalty], p.sweep_dir(sweep), p.overrides()) for p in points]
-        for algos, penalties, where, overrides in jobs:
-            grid = dict(tasks=[task], algos=algos, penalties=penalties, seeds=seeds)
-            try:
-                for job in training_commands(*launch, **grid, sweep_path=where,
-                                             overrides=overrides):  # fmt: skip
-                    run_command(job)
-            except ReproduceError as error:
-                print(f"penalty scale {' '.join(overrides)} failed: {error}; going on")
+        grid = dict(tasks=[task], seeds=seeds)
+        jobs = [
+            (
+                f"penalty scale {ref}",
+                {**grid, "algos": [ref], "penalties": [profile.penalty]},
+                sweep,
+                (),
+            )
+        ]
+        jobs += [(f"penalty scale {' '.join(p.overrides())}",
+                  {**grid, "algos": [algo], "penalties": [p.penalty]}, p.sweep_dir(sweep),
+                  p.overrides()) for p in points]  # fmt: skip
+        run_jobs(cfg, jobs)
     found = penalty_scale.collect_points(sweep, points, task, algo, seeds)
     reference = collect(sweep, [Cell(task, ref, profile.penalty)], seeds)
     ref_runs = next(iter(reference.values()))
