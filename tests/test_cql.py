@@ -170,3 +170,65 @@ def test_precision_is_validated_and_configurable():
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32], precision="fp32")
     assert make_algorithm(cfg, 11, ACT).loss.precision == "fp32"
+
+
+def test_max_q_backup_is_the_max_over_sampled_actions_of_the_ensemble_min():
+    """The authors' (d3rlpy's) max-Q backup, recomputed from the loss's own Q calls: the
+    target is r + gamma (1 - d) max_j min_i Q'_i(s', a_j), no entropy term, and the N actions
+    are pi(.|s') samples evaluated at s'."""
+    loss, batch = _build(precision="fp32", max_q_backup=True), make_batch(batch=8)
+    calls, q_call = [], loss._q
+
+    def spy(params, state, action, dtype=None):
+        calls.append((params, state, action))
+        return q_call(params, state, action, dtype)
+
+    loss._q = spy
+    out = loss(batch.clone())
+    params, next_s, next_a = calls[0]
+    n, obs, next_obs = loss.num_random, batch["observation"], batch["next", "observation"]
+    assert params is loss.target_qvalue_network_params
+    assert next_a.shape == (n, 8, ACT) and torch.equal(next_s, next_obs.expand(n, -1, -1))
+    with torch.no_grad():
+        per_action = torch.stack([_q(loss, params, next_obs, next_a[j]) for j in range(n)])
+        next_v = per_action.min(1).values.max(0).values  # [N, E, B] -> [B]
+        not_done = 1 - batch["next", "terminated"].float().squeeze(-1)
+        y = batch["next", "reward"].squeeze(-1) + 0.99 * not_done * next_v
+        q_data = _q(loss, loss.qvalue_network_params, obs, batch["action"])
+    torch.testing.assert_close(out["loss_qvalue"], ((q_data - y) ** 2).sum(0).mean())
+
+
+def test_lagrange_scales_the_conservative_term_and_only_grows():
+    """With the Lagrange form, loss_cql = alpha' sum_i w max(0, mean_B gap_i - tau) (the
+    same samples as the plain loss: gap_i = cql_i / w), alpha' detached in it; the alpha'
+    loss is its negative member mean, so with tau = 0 a step can only raise alpha'."""
+    batch = make_batch(batch=16)
+    plain, lagrange = _build(precision="fp32"), _build(precision="fp32", with_lagrange=True)
+    with torch.no_grad():
+        lagrange.log_alpha_prime.fill_(math.log(2.0))
+    torch.manual_seed(3)
+    out = lagrange(batch.clone())
+    torch.manual_seed(3)
+    plain_out = plain(td := batch.clone())
+    member = torch.stack([td["cql_q1_loss"].mean(), td["cql_q2_loss"].mean()]).clamp_min(0)
+    torch.testing.assert_close(out["loss_cql"], 2.0 * member.sum())
+    torch.testing.assert_close(out["loss_alpha_prime"], -2.0 * member.mean())
+    assert torch.equal(out["alpha_prime"], torch.tensor(2.0))
+    for key in ("loss_qvalue", "loss_actor"):
+        assert torch.equal(out[key], plain_out[key]), key
+    out["loss_alpha_prime"].backward()
+    assert lagrange.log_alpha_prime.grad < 0  # gradient descent raises alpha'
+    high = _build(precision="fp32", with_lagrange=True, lagrange_thresh=1e6)
+    assert high(batch.clone())["loss_cql"] == 0  # the gap below the threshold: no term
+
+
+def test_authors_cql_protocol_builds_the_switches_into_the_loss():
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
+    cfg.update(hidden_sizes=[32, 32], num_random=4, max_q_backup=True, with_lagrange=True)
+    algo = make_algorithm(cfg, 11, ACT)
+    assert algo.loss.max_q_backup and algo.loss.with_lagrange
+    groups = {g["name"]: g["params"] for g in algo.optimizer.param_groups}
+    assert groups["alpha_prime"] == [algo.loss.log_alpha_prime]
+    before = float(algo.loss.log_alpha_prime)
+    algo.update(make_batch(batch=32))
+    assert float(algo.loss.log_alpha_prime) > before

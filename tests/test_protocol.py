@@ -5,6 +5,7 @@ jobs, its report on synthetic runs, and a smoke attribution end to end."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -15,14 +16,23 @@ from loss_batches import build, make_batch, make_nets
 from omegaconf import OmegaConf
 from test_reproduce import _reproduce
 from torchrl.objectives import IQLLoss
+from train_helpers import compose_train
 
 from disa_iql.data import Preprocess, open_dataset
 from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
 from disa_iql.penalties import CountPenalty, PenaltyInputs
 from disa_iql.reproduce import attribution
-from disa_iql.reproduce.attribution import SWITCHES, Row, row_jobs, study_rows
+from disa_iql.reproduce.attribution import (
+    CQL_SWITCHES,
+    SWITCHES,
+    Row,
+    row_jobs,
+    study_rows,
+    switches_of,
+)
 from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.train.app import CONFIG_DIR, _flatten
+from disa_iql.reproduce.grid import algo_name
+from disa_iql.train.app import CONFIG_DIR, _flatten, run
 
 
 def _config(algo: str, *overrides: str) -> dict:
@@ -42,13 +52,13 @@ def _keys(overrides: tuple[str, ...]) -> set[str]:
 
 
 def _applies(switch, algo: str) -> bool:
-    return not switch.penalised_only or algo == "disa_iql"
+    return switch in switches_of(algo_name(algo))
 
 
-@pytest.mark.parametrize("algo", ["iql", "disa_iql"])
+@pytest.mark.parametrize("algo", ["iql", "disa_iql", "bc", "cql", "cql_fast"])
 def test_all_switches_turn_one_protocol_into_the_other(algo):
     authors, standard = _config(algo, "protocol=authors"), _config(algo, "protocol=standard")
-    applied = [s for s in SWITCHES if _applies(s, algo)]
+    applied = switches_of(algo_name(algo))
     on = [o for s in applied for o in s.authors]
     off = [o for s in applied for o in s.standard]
     assert _config(algo, "protocol=standard", *on) == authors
@@ -70,10 +80,40 @@ def test_each_switch_changes_exactly_what_it_names(switch, algo):
         assert _diff(base, _config(algo, *row.overrides(algo))) == _keys(flipped)
 
 
-def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(tiny_dataset):
-    reward = next(s for s in SWITCHES if s.name == "reward")
-    standard = _config("iql", "protocol=standard")["preprocess"]
-    flipped = _config("iql", "protocol=standard", *reward.authors)["preprocess"]
+@pytest.mark.parametrize("switch", CQL_SWITCHES, ids=lambda s: s.name)
+def test_each_cql_switch_changes_exactly_what_it_names(switch):
+    for protocol, flipped in (("authors", switch.standard), ("standard", switch.authors)):
+        base = _config("cql", f"protocol={protocol}")
+        assert _diff(base, _config("cql", f"protocol={protocol}", *flipped)) == _keys(flipped)
+
+
+def test_authors_cql_trains_through_the_app(tiny_dataset, tmp_path):
+    """``algo=cql protocol=authors`` end to end: r / 50, terminal time limits, the max-Q
+    backup and a Lagrange alpha' that grows from 1 in the logged metrics."""
+    cfg = compose_train(tiny_dataset, "protocol=authors", algo="cql")
+    results = run(cfg, tmp_path)
+    assert results["preprocess"] == {"observation": "raw", "reward": "authors_cql",
+                                     "time_limit": "terminal"}  # fmt: skip
+    algo = OmegaConf.load(tmp_path / "config.yaml").algo
+    assert algo.max_q_backup and algo.with_lagrange
+    logged = [row["alpha_prime"] for row in results_rows(tmp_path) if "alpha_prime" in row]
+    assert logged and all(b > a for a, b in zip([1.0, *logged], logged, strict=False))
+
+
+def results_rows(run_dir: Path) -> list[dict]:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize(("algo", "switch", "expected"), [
+    ("iql", "reward", lambda r: (r + 1) / 2),
+    ("cql", "cql_reward", lambda r: r / 50),
+])  # fmt: skip
+def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(
+    tiny_dataset, algo, switch, expected
+):
+    reward = next(s for s in switches_of(algo) if s.name == switch)
+    standard = _config(algo, "protocol=standard")["preprocess"]
+    flipped = _config(algo, "protocol=standard", *reward.authors)["preprocess"]
     ds = open_dataset(tiny_dataset)
     batches = []
     for prep in (standard, flipped):
@@ -82,7 +122,7 @@ def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(tiny_dat
         batches.append(rb.sample())
     base, authors = batches
     raw = ds.data[authors["index"]]
-    torch.testing.assert_close(authors["next", "reward"], (raw["next", "reward"] + 1) / 2)
+    torch.testing.assert_close(authors["next", "reward"], expected(raw["next", "reward"]))
     for key in base.keys(True, True):
         if key != ("next", "reward"):
             torch.testing.assert_close(authors[key], base[key], rtol=0, atol=0)

@@ -23,7 +23,7 @@ class CQLConfig(CriticConfig):
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
         "lr_alpha": POSITIVE, "min_q_weight": NON_NEGATIVE, "num_random": AT_LEAST_ONE,
-        "temperature": POSITIVE, "alpha_init": POSITIVE,
+        "temperature": POSITIVE, "alpha_init": POSITIVE, "lr_alpha_prime": POSITIVE,
     }  # fmt: skip
 
     name: str = "cql"
@@ -37,6 +37,14 @@ class CQLConfig(CriticConfig):
     temperature: float = 1.0
     alpha_init: float = 1.0
     fixed_alpha: bool = False
+    # the authors' CQL (DESIGN.md 7; docs/protocol.md): the target max_j min_i Q'_i(s', a_j)
+    # over num_random actions a_j ~ pi(.|s'), without the entropy term ...
+    max_q_backup: bool = False
+    # ... and the conservative term scaled by a Lagrange multiplier alpha' (from 1) that
+    # ascends on w max(0, gap - lagrange_threshold), so with threshold 0 it only grows
+    with_lagrange: bool = False
+    lagrange_threshold: float = 0.0
+    lr_alpha_prime: float = 3e-4
 
 
 def build_cql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
@@ -60,10 +68,15 @@ def build_cql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
         min_q_weight=cfg["min_q_weight"],
         num_random=cfg["num_random"],
         precision=cfg["precision"],
+        max_q_backup=cfg["max_q_backup"],
+        with_lagrange=cfg["with_lagrange"],
+        lagrange_thresh=cfg["lagrange_threshold"],
     )
     loss.make_value_estimator(gamma=cfg["gamma"])
-    alpha = {} if cfg["fixed_alpha"] else {"alpha": ([loss.log_alpha], cfg["lr_alpha"])}
-    optimizer = adam(loss, cfg, "actor", "qvalue", **alpha)
+    extra = {} if cfg["fixed_alpha"] else {"alpha": ([loss.log_alpha], cfg["lr_alpha"])}
+    if cfg["with_lagrange"]:
+        extra["alpha_prime"] = ([loss.log_alpha_prime], cfg["lr_alpha_prime"])
+    optimizer = adam(loss, cfg, "actor", "qvalue", **extra)
     updater = SoftUpdate(loss, tau=cfg["tau"])
     # loss_actor_bc is TorchRL's optional BC warm-start objective, not part of CQL's actor loss
     return Algorithm("cql", loss, optimizer, actor, (updater,), frozenset({"loss_actor_bc"}))

@@ -11,7 +11,8 @@ Three independent switches (``preprocess.*`` in the training config):
   -0.97); ``scale`` ``r / (r_max - r_min)`` (no shift: a step costs 0 to -0.02 and success is
   worth about +1, the sign of the living cost is kept); ``authors`` ``(r + 1) / 2`` (d3rlpy's
   ``MinMaxRewardScaler(minimum=-1, maximum=1)`` as the DiSA-IQL authors ran it: a positive
-  living reward of about +0.4 and success about +25.5); ``raw``.
+  living reward of about +0.4 and success about +25.5); ``authors_cql`` ``r / 50`` (the
+  authors' CQL script); ``raw``.
 * ``time_limit``: ``truncation`` (a time-out is not terminal: the target bootstraps through
   it) or ``terminal`` (``next.terminated |= next.truncated``, as the authors' code does).
 
@@ -30,7 +31,7 @@ from torchrl.envs import Compose, ObservationNorm, RewardScaling, Transform
 from disa_iql.data.normalize import ActionNormalize, NormStats
 
 OBSERVATION_MODES = ("standardize", "raw")
-REWARD_MODES = ("scale", "minmax", "authors", "raw")
+REWARD_MODES = ("scale", "minmax", "authors", "authors_cql", "raw")
 TIME_LIMIT_MODES = ("truncation", "terminal")
 #: the smallest observation std used for standardisation (a constant feature stays finite)
 MIN_OBS_STD = 1e-6
@@ -70,6 +71,7 @@ def reward_affine(mode: str, r_min: float, r_max: float) -> tuple[float, float] 
         "minmax": (2.0 / width, -1.0 - 2.0 * r_min / width),
         "scale": (1.0 / width, 0.0),
         "authors": (0.5, 0.5),
+        "authors_cql": (1.0 / 50.0, 0.0),
         "raw": None,
     }[mode]
 

@@ -39,7 +39,7 @@ def cql_logsumexp(
 
 
 class FusedCQLLoss(CQLLoss):
-    """:class:`torchrl.objectives.CQLLoss` with CQL(H)'s log-sum-exp over all sampled actions.
+    r""":class:`torchrl.objectives.CQLLoss` with CQL(H)'s log-sum-exp over all sampled actions.
 
     Differences from TorchRL 0.14's ``CQLLoss.cql_loss`` (upstream bugs, see the tests):
 
@@ -55,17 +55,33 @@ class FusedCQLLoss(CQLLoss):
     parameters' gradients); dataset-action, policy-action and target Q calls at batch size.
     One reparameterised policy sample serves both ``loss_actor`` and ``loss_actor_bc``.
 
+    Two options reproduce the authors' CQL (d3rlpy's ``CQLImpl``, DESIGN.md 7), both off by
+    default:
+
+    * ``max_q_backup=True``: the target is :math:`\max_j \min_i Q'_i(s', a_j)` over
+      ``num_random`` actions :math:`a_j \sim \pi(\cdot|s')`, without the entropy term
+      (d3rlpy takes the min over members first, TorchRL the max over actions first).
+    * ``with_lagrange=True``: per member, the conservative term is
+      :math:`w \max(0, \bar g_i - \tau)` with :math:`\bar g_i` the batch mean of
+      :math:`T \log\sum_j \exp(\ldots) - Q_i(s, a)` and :math:`\tau` ``lagrange_thresh``;
+      the Q loss adds :math:`\alpha' \sum_i` of it (:math:`\alpha'` detached) and
+      ``loss_alpha_prime`` :math:`= -\alpha' \cdot \mathrm{mean}_i` (the term detached)
+      raises :math:`\alpha' = \exp(\log\alpha')`, clipped to [0, 1e6], from 1. With
+      :math:`\tau = 0` the term is never negative, so :math:`\alpha'` only grows. (TorchRL's
+      ``alpha_prime_loss`` learns :math:`\alpha'` but never scales the Q loss by it.)
+
     Keyword Args:
         precision: ``"fp32"`` or ``"bf16"``, for the sampled-action Q evaluations only.
-        **kwargs: CQLLoss arguments (``max_q_backup`` is not supported).
+        **kwargs: CQLLoss arguments (``max_q_backup``, ``with_lagrange`` and
+            ``lagrange_thresh`` as above).
     """
 
     def __init__(self, actor_network, qvalue_network, *, precision: str = "bf16", **kwargs):
-        if kwargs.get("max_q_backup", False):
-            raise NotImplementedError("FusedCQLLoss does not implement max_q_backup")
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
         super().__init__(actor_network, qvalue_network, **kwargs)
+        if self.with_lagrange and self.reduction == "none":
+            raise ValueError("with_lagrange=True needs a reduced loss: its term is a batch mean")
         obs_keys = list(self.actor_network.in_keys)
         if len(obs_keys) != 1 or list(self.qvalue_network.in_keys) != [
             *obs_keys,
@@ -105,6 +121,25 @@ class FusedCQLLoss(CQLLoss):
         q = self._q(self.qvalue_network_params, states, actions, PRECISIONS[self.precision])
         return q, torch.cat([log_uniform, log_pi], 1)
 
+    def _max_q_value(self, next_state: Tensor, dist: TanhNormal, batch: int) -> Tensor:
+        """The max-Q backup value ``max_j min_i Q'_i(s', a_j)`` ``[B]``, over ``num_random``
+        actions drawn from ``dist`` (the detached policy at ``[s, s']``) at s'."""
+        actions = dist.sample((self.num_random,))[:, batch:]  # [N, B, A]
+        states = next_state.expand(self.num_random, -1, -1)
+        q = self._q(self.target_qvalue_network_params, states, actions)  # [E, N, B]
+        return q.min(0)[0].max(0)[0]
+
+    def _lagrange_terms(self, gap: Tensor) -> dict[str, Tensor]:
+        """``loss_cql`` and ``loss_alpha_prime`` of the Lagrange form (class docstring) from
+        the unweighted per-sample gap ``[E, B]``, and ``alpha_prime`` (logged)."""
+        member = self.min_q_weight * (gap.mean(-1) - self.target_action_gap).clamp_min(0)
+        alpha_prime = self.log_alpha_prime.exp().clamp(0.0, 1e6)
+        return {
+            "loss_cql": (alpha_prime.detach() * member).sum(),
+            "loss_alpha_prime": -(alpha_prime * member.detach()).mean(),
+            "alpha_prime": alpha_prime.detach(),
+        }
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         check_finite(tensordict, self.in_keys)
@@ -127,12 +162,15 @@ class FusedCQLLoss(CQLLoss):
 
         # Target: r + gamma (1 - d) min_i Q'_i(s', a'), a' ~ pi(.|s') (no grad).
         with torch.no_grad():
-            next_action, next_log_prob = detached.sample_and_log_prob()
-            next_action, next_log_prob = next_action[batch:], next_log_prob[batch:]
-            next_q = self._q(self.target_qvalue_network_params, next_state, next_action)
-            next_value = next_q.min(0)[0]
-            if not self.deterministic_backup:
-                next_value = next_value - alpha * next_log_prob
+            if self.max_q_backup:
+                next_value = self._max_q_value(next_state, detached, batch)
+            else:
+                next_action, next_log_prob = detached.sample_and_log_prob()
+                next_action, next_log_prob = next_action[batch:], next_log_prob[batch:]
+                next_q = self._q(self.target_qvalue_network_params, next_state, next_action)
+                next_value = next_q.min(0)[0]
+                if not self.deterministic_backup:
+                    next_value = next_value - alpha * next_log_prob
             target = self.value_estimator.value_estimate(
                 tensordict, next_value=next_value.unsqueeze(-1)
             ).squeeze(-1)
@@ -142,7 +180,8 @@ class FusedCQLLoss(CQLLoss):
         tensordict.set(keys.priority, (q_data - target).pow(2).detach().max(0).values)
 
         q_sampled, log_density = self._sampled_q(state, detached, data_action.shape[-1])
-        cql = cql_logsumexp(q_sampled, log_density, q_data, self.temperature, self.min_q_weight)
+        gap = cql_logsumexp(q_sampled, log_density, q_data, self.temperature, 1.0)  # [E, B]
+        cql = self.min_q_weight * gap
         tensordict.set(keys.cql_q1_loss, cql[0])
         tensordict.set(keys.cql_q2_loss, cql[1])
 
@@ -160,7 +199,7 @@ class FusedCQLLoss(CQLLoss):
             )[0],
         }
         if self.with_lagrange:
-            out["loss_alpha_prime"] = self.alpha_prime_loss(tensordict)[0].mean()
+            out |= self._lagrange_terms(gap)
         td_loss = self._output(out, log_prob, tensordict)
         self._clear_weakrefs(tensordict, td_loss, *_PARAM_NAMES)
         return td_loss

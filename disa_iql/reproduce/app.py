@@ -109,10 +109,11 @@ def attribution_study(cfg: DictConfig, command: str) -> Path:
     profile = cfg.profile
     tasks, seeds = list(profile.attribution_tasks), list(profile.attribution_seeds)
     algos = [algo_name(a) for a in profile.attribution_algos]
-    if len(algos) != 2 or not algorithm_spec(algos[1]).penalised:
+    if len(algos) != 2 or not algorithm_spec(algos[1]).penalised or "cql" in algos:
         raise ReproduceError(
             f"profile.attribution_algos={list(profile.attribution_algos)}: give two, the "
-            "reference and a penalised algorithm, e.g. [iql, disa_iql]"
+            "reference and a penalised algorithm, e.g. [iql, disa_iql] (CQL has switches of "
+            "its own: attribution.CQL_SWITCHES)"
         )
     try:
         extra = [list(e) for e in profile.attribution_extra]

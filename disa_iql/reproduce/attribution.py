@@ -45,6 +45,12 @@ class Switch:
     penalised_only: bool = False
 
 
+TIME_LIMIT = Switch(
+    "time_limit",
+    "time limits as terminals",
+    ("preprocess.time_limit=terminal",),
+    ("preprocess.time_limit=truncation",),
+)
 #: every switch of ``protocol=authors``, in DESIGN.md 7's order (tests check that applying
 #: all of them to one protocol gives the other)
 SWITCHES = (
@@ -60,10 +66,31 @@ SWITCHES = (
            ("algo.q_estimate=min_target", "algo.qvalue_fit=per_member"), True),
     Switch("reward", "rewards (r + 1) / 2 (d3rlpy MinMaxRewardScaler(-1, 1))",
            ("preprocess.reward=authors",), ("preprocess.reward=scale",)),
-    Switch("time_limit", "time limits as terminals",
-           ("preprocess.time_limit=terminal",), ("preprocess.time_limit=truncation",)),
+    TIME_LIMIT,
 )  # fmt: skip
 SWITCH_NAMES = tuple(s.name for s in SWITCHES)
+#: the switches of the authors' CQL (``conf/protocol_algo/authors_cql.yaml``), its own rows
+#: of DESIGN.md 7 beside the shared time limits; the study itself is of IQL and DiSA-IQL
+CQL_SWITCHES = (
+    Switch("cql_reward", "CQL rewards r / 50 (their CQL script)",
+           ("preprocess.reward=authors_cql",), ("preprocess.reward=scale",)),
+    Switch("cql_backup", "CQL max-Q backup: max_j min_i Q'(s', a_j), no entropy term",
+           ("algo.max_q_backup=true",), ("algo.max_q_backup=false",)),
+    Switch("cql_lagrange", "CQL conservative term x Lagrange alpha' (from 1, threshold 0)",
+           ("algo.with_lagrange=true",), ("algo.with_lagrange=false",)),
+    TIME_LIMIT,
+)  # fmt: skip
+
+
+def switches_of(algo: str) -> tuple[Switch, ...]:
+    """The switches of ``protocol=authors`` that change the runs of ``algo`` (a registry
+    name): CQL's own (:data:`CQL_SWITCHES`), else those of :data:`SWITCHES` it reads."""
+    if algo == "cql":
+        return CQL_SWITCHES
+    penalised = algorithm_spec(algo).penalised
+    return tuple(s for s in SWITCHES if penalised or not s.penalised_only)
+
+
 PROTOCOLS = ("authors", "standard")
 
 #: the authors' own fork on our default ``ood`` files (their data handling, 20 000 steps,

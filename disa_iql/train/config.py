@@ -119,6 +119,7 @@ class RewardMode(Enum):
     scale = "scale"
     minmax = "minmax"
     authors = "authors"
+    authors_cql = "authors_cql"
     raw = "raw"
 
 
@@ -184,7 +185,10 @@ def run_tag_of(algo: Any) -> str:
 
 #: algorithm and penalty keys added after runs were recorded (their defaults are what those
 #: runs had)
-ALGO_KEYS_ADDED = ("q_estimate", "qvalue_fit", "update_order", "alpha_horizon")
+ALGO_KEYS_ADDED = (
+    "q_estimate", "qvalue_fit", "update_order", "alpha_horizon",
+    "max_q_backup", "with_lagrange", "lagrange_threshold", "lr_alpha_prime",
+)  # fmt: skip
 PENALTY_KEYS_ADDED = ("kl_form", "unit_counts")
 
 
