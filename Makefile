@@ -32,6 +32,8 @@ format: $(STAMP)
 bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_losses.py
+	$(PY) benchmarks/bench_stacking.py
+	$(PY) benchmarks/bench_grid.py
 	@if [ -d data/in_dist ]; then $(PY) benchmarks/bench_train.py --dataset data/in_dist; fi
 
 demo: $(STAMP)  ## the main job, small: datasets, BC/IQL/DiSA-IQL, both goal sets -> outputs/demo/

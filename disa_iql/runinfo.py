@@ -81,12 +81,20 @@ def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
     return path
 
 
+def native_cpu_bf16() -> bool:
+    """Whether this CPU has bf16 matmul instructions (AMX tiles or AVX512-BF16). Without
+    them oneDNN emulates bf16 and a bf16 matmul is an order of magnitude slower than fp32
+    (BENCHMARKS.md: 14x on an AVX2 AMD EPYC)."""
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
 def machine() -> str:
-    """CPU model, core count, OS and torch version of this machine."""
+    """CPU model, core count, CPU bf16 support, OS and torch version of this machine."""
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return (f"{cpu_model()}, {os.cpu_count()} cores, {gpu}; {platform.system()} "
-            f"{platform.release()}; Python {platform.python_version()}, torch "
-            f"{torch.__version__}")  # fmt: skip
+    bf16 = "native" if native_cpu_bf16() else "emulated"
+    return (f"{cpu_model()}, {os.cpu_count()} cores (CPU bf16 {bf16}), {gpu}; "
+            f"{platform.system()} {platform.release()}; Python {platform.python_version()}, "
+            f"torch {torch.__version__}")  # fmt: skip
 
 
 def write_json(path: str | Path, data: Any) -> Path:

@@ -232,3 +232,20 @@ def test_authors_cql_protocol_builds_the_switches_into_the_loss():
     before = float(algo.loss.log_alpha_prime)
     algo.update(make_batch(batch=32))
     assert float(algo.loss.log_alpha_prime) > before
+
+
+def test_bf16_on_a_cpu_that_emulates_it_is_warned(monkeypatch, capsys):
+    from disa_iql.train import app
+
+    cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
+    cfg.update(hidden_sizes=[32, 32])
+    algo, cpu = make_algorithm(cfg, 11, ACT), torch.device("cpu")
+    monkeypatch.setattr(app, "native_cpu_bf16", lambda: False)
+    app.warn_emulated_bf16(algo, cpu)
+    assert "emulated" in (out := capsys.readouterr().out) and "algo.precision=fp32" in out
+    algo.matmul_dtype = torch.bfloat16
+    app.warn_emulated_bf16(algo, cpu)
+    assert "set experiment.precision=fp32 algo.precision=fp32" in capsys.readouterr().out
+    monkeypatch.setattr(app, "native_cpu_bf16", lambda: True)
+    app.warn_emulated_bf16(algo, cpu)
+    assert capsys.readouterr().out == ""

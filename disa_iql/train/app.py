@@ -38,7 +38,7 @@ from disa_iql.data import OfflineDataset, Preprocess, open_dataset
 from disa_iql.data.validate import read_metadata
 from disa_iql.errors import reported_errors
 from disa_iql.evaluate import evaluate_policy, save_evaluation
-from disa_iql.runinfo import MetricsTable, code_version, write_json
+from disa_iql.runinfo import MetricsTable, code_version, native_cpu_bf16, write_json
 from disa_iql.train.checkpoint import (
     LATEST,
     RunMeta,
@@ -176,6 +176,19 @@ def make_buffer(
     return buffer, info
 
 
+def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
+    """Print a warning when a run asks for bf16 matmuls on a CPU that emulates them."""
+    asked = [key for key, on in (
+        ("experiment.precision", algo.matmul_dtype == torch.bfloat16),
+        ("algo.precision", getattr(algo.loss, "precision", None) == "bf16"),
+    ) if on]  # fmt: skip
+    if device.type == "cpu" and asked and not native_cpu_bf16():
+        print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
+              "AMX or AVX512-BF16): its bf16 matmuls are emulated, about 14x slower than fp32 "
+              f"(BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a different "
+              "run config)")  # fmt: skip
+
+
 def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
     """The TorchRL loggers beside the plain ``metrics.csv``/``metrics.json`` copy: wandb
     unless ``logger.wandb=disabled``."""
@@ -234,6 +247,7 @@ def _train(
     meta = RunMeta.from_dataset(config, ds)
     algo = build_algorithm(meta, device)
     algo.matmul_dtype = MATMUL_DTYPES[cfg.experiment.precision]
+    warn_emulated_bf16(algo, device)
     sampler = torch.Generator(device=device).manual_seed(cfg.seed)
     buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
     table = MetricsTable(run_dir / "metrics.csv")
