@@ -223,3 +223,31 @@ def test_laptop_schedule_sets_every_learning_rate_and_cql_fast_samples_ten_actio
     assert (cql.algo.name, cql.algo.num_random, cql.algo.min_q_weight) == ("cql", 10, 0.5)
     apply_experiment_learning_rate(default)  # learning_rate: null keeps the algo's rates
     assert (default.algo.lr_actor, default.algo.lr_value) == (1e-4, 1e-4)
+
+
+def test_algo_overrides_give_that_algo_a_multirun_of_its_own():
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        p = compose("reproduce", overrides=[
+            "profile=default", '+profile.algo_overrides.cql_fast=["algo.precision=fp32"]',
+        ]).profile  # fmt: skip
+    commands = training_commands(p, "runs", "parallel", 2, tasks=list(p.tasks),
+                                 algos=list(p.algos), penalties=[p.penalty],
+                                 seeds=list(p.seeds), overrides=("protocol=authors",))  # fmt: skip
+    swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
+    assert swept == ["algo=iql,bc", "algo=disa_iql", "algo=cql_fast"]
+    assert [c[-1] for c in commands] == ["protocol=authors"] * 2 + ["algo.precision=fp32"]
+    assert all("protocol=authors" in c for c in commands)
+
+
+def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
+    from disa_iql.reproduce import grid
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        p = compose("reproduce", overrides=["profile=default"]).profile
+    monkeypatch.setattr(grid.torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(grid, "native_cpu_bf16", lambda: False)
+    assert grid.emulated_bf16(p, list(p.algos)) == ["cql_fast"]  # algo=cql_fast's default
+    p.algo_overrides = {"cql_fast": ["algo.precision=fp32"]}
+    assert grid.emulated_bf16(p, list(p.algos)) == []
+    monkeypatch.setattr(grid, "native_cpu_bf16", lambda: True)
+    assert grid.emulated_bf16(p, ["cql"]) == []

@@ -24,6 +24,7 @@ from disa_iql.reproduce.grid import (
     SHIPPED_CHECKPOINT,
     ReproduceError,
     algo_name,
+    emulated_bf16,
     ensure_datasets,
     run_command,
     sweep_dir,
@@ -58,6 +59,17 @@ def check_finished(report: Path, cells: list) -> Path:
             "same command to resume them"
         )
     return report
+
+
+def warn_emulated_bf16(profile: DictConfig, algos: list[str]) -> None:
+    """Print a warning naming the algo configs that would run bf16 on a CPU emulating it."""
+    if slow := emulated_bf16(profile, algos):
+        fix = " ".join(f"'+profile.algo_overrides.{a}=[\"algo.precision=fp32\"]'" for a in slow)
+        print(f"warning: {', '.join(slow)} ask for bf16 (algo.precision) and this CPU emulates "
+              "it (no AMX or AVX512-BF16): their runs take about 14x longer than in fp32 "
+              "(`python benchmarks/bench_grid.py` projects the grid here). For fp32, add "
+              f"{fix} and another runs_dir (a different run "
+              "config)", flush=True)  # fmt: skip
 
 
 def run_jobs(cfg: DictConfig, jobs: list[tuple[str, dict, Path, tuple[str, ...]]]) -> None:
@@ -211,6 +223,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     sweep = sweep_dir(cfg.runs_dir, profile)
     timing_file = sweep / f"wall_time_{cfg.what.name}.json"
     if not cfg.report_only:
+        warn_emulated_bf16(profile, algos)
         checkpoint = Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve()
         ensure_datasets(profile, checkpoint, tasks)
         t0 = time.perf_counter()

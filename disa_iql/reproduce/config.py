@@ -38,6 +38,10 @@ class ProfileConfig:
     results_dir: str = "results"
     logger: str = "wandb_offline"  # a config of conf/logger
     train_overrides: list[str] = field(default_factory=list)  # appended to every training job
+    # training overrides of single algo configs (a multirun of their own), e.g.
+    # '+profile.algo_overrides.cql_fast=["algo.precision=fp32"]' on a CPU that emulates bf16
+    # (README)
+    algo_overrides: dict[str, list[str]] = field(default_factory=dict)
     ablation_algo: str = "disa_iql"  # a penalised algorithm: what=ablation sweeps its penalty
     ablation_task: str = "ood"
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))

@@ -14,12 +14,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import OmegaConf
 
 from disa_iql.algorithms import ALGORITHMS, algorithm_spec
 from disa_iql.behavior.checkpoint import WEIGHTS, checkpoint_sha256
 from disa_iql.errors import UserError
 from disa_iql.reproduce.config import ProfileConfig
+from disa_iql.runinfo import native_cpu_bf16
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHIPPED_CHECKPOINT = REPO_ROOT / "checkpoints" / "behavior"
@@ -135,29 +137,61 @@ def training_commands(
     penalties: list[str], **grid: Any,
 ) -> list[list[str]]:  # fmt: skip
     """The grid's training multiruns: one over the algorithms without a penalty, one over the
-    penalised ones x ``penalties`` (``penalty=`` only exists for the latter); empty groups
-    are left out. ``algos`` are ``algo`` config names (``cql_fast`` included)."""
-    penalised = [a for a in algos if algorithm_spec(algo_name(a)).penalised]
-    plain = [a for a in algos if a not in penalised]
-    groups = [(plain, None), (penalised, penalties)]
-    launch = (profile, runs_dir, launcher, n_jobs)
-    return [training_command(*launch, algos=group, penalties=p, **grid)
-            for group, p in groups if group]  # fmt: skip
+    penalised ones x ``penalties`` (``penalty=`` only exists for the latter), and one per
+    algorithm of ``profile.algo_overrides`` with those overrides; empty groups are left out.
+    ``algos`` are ``algo`` config names (``cql_fast`` included)."""
+    own = profile.get("algo_overrides") or {}
+
+    def penalties_of(algo: str) -> list[str] | None:
+        return penalties if algorithm_spec(algo_name(algo)).penalised else None
+
+    shared = [a for a in algos if a not in own]
+    groups = [
+        ([a for a in shared if penalties_of(a) is None], None, ()),
+        ([a for a in shared if penalties_of(a) is not None], penalties, ()),
+    ]
+    groups += [([a], penalties_of(a), tuple(own[a])) for a in algos if a in own]
+    launch, extra = (profile, runs_dir, launcher, n_jobs), tuple(grid.pop("overrides", ()))
+    return [training_command(*launch, algos=group, penalties=p, overrides=extra + o, **grid)
+            for group, p, o in groups if group]  # fmt: skip
 
 
 def algo_name(config: str) -> str:
     """The registry name of the algo config ``config``: a registered algorithm, or a YAML
     variant ``conf/algo/<config>.yaml`` (its ``name``, else that of the config it extends)."""
+    return str(algo_setting(config, "name"))
+
+
+def algo_setting(config: str, key: str) -> Any:
+    """``key`` of the algo config ``config`` without overrides: the value in its YAML variant
+    (or in the config that extends), else the registered dataclass's default."""
     if config in ALGORITHMS:
-        return config
+        return getattr(ALGORITHMS[config].config(), key)
     path = ALGO_DIR / f"{config}.yaml"
     if not path.exists():
         known = sorted([*ALGORITHMS, *(p.stem for p in ALGO_DIR.glob("*.yaml"))])
         raise ReproduceError(f"profile.algos: no algo config {config!r}; choose from {known}")
     node = OmegaConf.load(path)
-    if "name" in node:
-        return str(node["name"])
+    if key in node:
+        return node[key]
     parents = [d for d in node.get("defaults", []) if isinstance(d, str) and d != "_self_"]
     if not parents:
         raise ReproduceError(f"{path} names no algorithm: set `name` or extend one in `defaults`")
-    return algo_name(parents[0])
+    return algo_setting(parents[0], key)
+
+
+def emulated_bf16(profile: ProfileConfig, algos: list[str]) -> list[str]:
+    """The algo configs of ``algos`` whose runs would ask for bf16 (CQL's ``algo.precision``)
+    on this machine's CPU when it emulates bf16 (about 14x slower than fp32; BENCHMARKS.md)
+    and no GPU is there to train on; the profile's overrides count."""
+    if native_cpu_bf16() or torch.cuda.is_available():
+        return []
+    found = []
+    for algo in algos:
+        if "precision" not in algorithm_spec(algo_name(algo)).config.__dataclass_fields__:
+            continue
+        overrides = [*profile.train_overrides, *(profile.get("algo_overrides") or {}).get(algo, [])]
+        set_here = [o.split("=", 1)[1] for o in overrides if o.startswith("algo.precision=")]
+        if (set_here[-1] if set_here else algo_setting(algo, "precision")) == "bf16":
+            found.append(algo)
+    return found
