@@ -46,6 +46,18 @@ def _q(loss, params, state, action):
     return torch.stack(values)
 
 
+def _recorded_q_calls(loss, batch) -> tuple[TensorDict, list[tuple]]:
+    """The loss on ``batch`` and its Q calls in order, as ``(params, state, action)``."""
+    calls, q_call = [], loss._q
+
+    def spy(params, state, action, dtype=None):
+        calls.append((params, state, action))
+        return q_call(params, state, action, dtype)
+
+    loss._q = spy
+    return loss(batch.clone()), calls
+
+
 def test_cql_logsumexp_is_over_all_actions_of_a_state():
     g = torch.Generator().manual_seed(0)
     q, log_mu = torch.randn(2, 3, 6, generator=g), torch.randn(3, 6, generator=g)
@@ -61,14 +73,7 @@ def test_cql_logsumexp_is_over_all_actions_of_a_state():
 def test_fused_cql_matches_hand_computation():
     """Record every Q call of the loss, recompute all terms with plain module calls."""
     loss, batch = _build(precision="fp32"), make_batch(batch=8)
-    calls, q_call = [], loss._q
-
-    def spy(params, state, action, dtype=None):
-        calls.append((params, state, action))
-        return q_call(params, state, action, dtype)
-
-    loss._q = spy
-    out = loss(batch.clone())
+    out, calls = _recorded_q_calls(loss, batch)
     (_, next_s, next_a), (_, s, a), (_, s_rep, a_sampled), _ = calls
     obs, next_obs = batch["observation"], batch["next", "observation"]
     n = loss.num_random
@@ -177,14 +182,7 @@ def test_max_q_backup_is_the_max_over_sampled_actions_of_the_ensemble_min():
     target is r + gamma (1 - d) max_j min_i Q'_i(s', a_j), no entropy term, and the N actions
     are pi(.|s') samples evaluated at s'."""
     loss, batch = _build(precision="fp32", max_q_backup=True), make_batch(batch=8)
-    calls, q_call = [], loss._q
-
-    def spy(params, state, action, dtype=None):
-        calls.append((params, state, action))
-        return q_call(params, state, action, dtype)
-
-    loss._q = spy
-    out = loss(batch.clone())
+    out, calls = _recorded_q_calls(loss, batch)
     params, next_s, next_a = calls[0]
     n, obs, next_obs = loss.num_random, batch["observation"], batch["next", "observation"]
     assert params is loss.target_qvalue_network_params
