@@ -16,8 +16,8 @@ from test_reproduce import _reproduce
 from disa_iql.data import open_dataset
 from disa_iql.errors import ConfigError
 from disa_iql.evaluate import evaluate_policy, evaluation_goals
-from disa_iql.reproduce.collect import Run
-from disa_iql.reproduce.shifts import seen_unseen
+from disa_iql.reproduce.collect import Cell, CellRuns, Run
+from disa_iql.reproduce.shifts import ShiftCell, difference_table, sector_table, seen_unseen
 from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.config import check_dataset_matches
 from envs.controllers import ScriptedController
@@ -126,6 +126,30 @@ def test_seen_unseen_from_the_metrics_and_for_runs_from_before_them():
     assert seen_unseen(_run("full", [0.3, 0.8], success_rate=0.99)) == {"all": 99.0, "seen": 99.0}
     radial = _run("full", [0.3, 0.55], success_rate=0.4, unseen_success_rate=0.4)
     assert seen_unseen(radial) == {"all": 40.0, "unseen": 40.0}
+
+
+def _cell(algo: str, successes: list[float], **sectors: list[float]) -> ShiftCell:
+    runs = []
+    for k, rate in enumerate(successes):
+        extra = {name: values[k] for name, values in sectors.items()}
+        runs.append(_run("quarter", [0.3, 0.8], success_rate=rate, seen_success_rate=1.0,
+                         unseen_success_rate=rate, **extra))  # fmt: skip
+    return ShiftCell(CellRuns(Cell("quarter", algo, "count"), runs), [seen_unseen(r) for r in runs])
+
+
+def test_sector_and_difference_tables_by_hand():
+    sectors = {f"sector{k}_success_rate": [0.1 * k, 0.1 * k + 0.2] for k in range(4)}
+    found = {("quarter", "iql"): _cell("iql", [0.5, 0.6], **sectors),
+             ("quarter", "disa_iql"): _cell("disa_iql", [0.7, 0.8])}  # fmt: skip
+    table = sector_table(found, ["quarter"], ["iql", "disa_iql"], 1000)
+    assert len(table) == 3  # DiSA-IQL's runs have no sector metrics: no row
+    assert table[2].startswith("| quarter | IQL | 10.0 [") and "| 40.0 [" in table[2]
+    diffs = difference_table(found, ["quarter"], ["iql", "disa_iql"], "iql", 1000)
+    # all goals: mean(70, 80) - mean(50, 60) = +20 points; the same on the unseen goals
+    assert (
+        diffs[2].startswith("| quarter | DiSA-IQL - IQL | +20.0 [") and diffs[2].count("+20.0") == 2
+    )
+    assert difference_table(found, ["quarter"], ["disa_iql"], "iql", 1000) == []
 
 
 @pytest.mark.slow  # about a minute; the attribution smoke study runs by default

@@ -7,7 +7,9 @@ A goal of a run's final evaluation is *seen* when it lies in the run's dataset r
 training app records ``seen_`` and ``unseen_`` metrics), so the split is the same for every
 task: the right half for ``ood``, the three other sectors for ``quarter``; every
 goal of ``radial`` (evaluated on the outer ring only) is unseen and ``in_dist`` has none.
-The gap is seen minus unseen success of each run, averaged over seeds.
+The gap is seen minus unseen success of each run, averaged over seeds. Beside them: success
+per 90 degree sector on the tasks evaluated per sector (``quarter``), and each penalised
+algorithm's difference from the reference algorithm (IQL) per task, with its bootstrap CI.
 """
 
 from __future__ import annotations
@@ -22,11 +24,12 @@ from matplotlib.figure import Figure
 from disa_iql.algorithms import algorithm_spec
 from disa_iql.reproduce.collect import Cell, CellRuns, Run, collect
 from disa_iql.reproduce.figures import save_figure
-from disa_iql.reproduce.stats import Estimate, bootstrap_ci
+from disa_iql.reproduce.stats import Estimate, bootstrap_ci, bootstrap_diff
 from disa_iql.reproduce.tables import format_estimate
 from envs.goals import RADIUS_RANGE
 
 PARTS = ("all", "seen", "unseen")
+SECTORS = 4  # envs.goals.goal_sector: 0 [0, 90), 1 [90, 180) (quarter's data), 2, 3 degrees
 
 
 def seen_unseen(run: Run) -> dict[str, float]:
@@ -102,6 +105,48 @@ def shift_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algos
     return lines
 
 
+def sector_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algos: list[str],
+                 samples: int) -> list[str]:  # fmt: skip
+    """Markdown: success (%) per sector, mean [95% CI], for the tasks whose runs have the
+    ``sector<k>_`` metrics (``task.per_sector``); empty if none has."""
+    lines = []
+    for task in tasks:
+        for algo in algos:
+            runs = found[(task, algo)].runs.runs
+            if not runs or "sector0_success_rate" not in runs[0].metrics:
+                continue
+            cells = [format_estimate(bootstrap_ci(np.array(
+                [100.0 * r.metrics[f"sector{k}_success_rate"] for r in runs]), samples=samples), 1)
+                for k in range(SECTORS)]  # fmt: skip
+            lines.append(f"| {task} | {algorithm_spec(algo).label} | " + " | ".join(cells) + " |")
+    if not lines:
+        return []
+    head = " | ".join(f"sector {k} ({90 * k}-{90 * (k + 1)} deg)" for k in range(SECTORS))
+    return [f"| task | algorithm | {head} |", "|---|---|" + "---:|" * SECTORS, *lines]
+
+
+def difference_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str],
+                     algos: list[str], reference: str, samples: int) -> list[str]:  # fmt: skip
+    """Markdown: each penalised algorithm minus ``reference`` per task, on all and on unseen
+    goals, in points (mean difference over seeds, bootstrap 95% CI); empty without both."""
+    penalised = [a for a in algos if algorithm_spec(a).penalised]
+    if reference not in algos or not penalised:
+        return []
+    ref_label = algorithm_spec(reference).label
+    lines = ["| task | difference | all goals (points) | unseen (points) |", "|---|---|---:|---:|"]
+    for task in tasks:
+        for algo in penalised:
+            cells = []
+            for part in ("all", "unseen"):
+                a, b = ([p[part] for p in found[(task, x)].parts if part in p]
+                        for x in (algo, reference))  # fmt: skip
+                e = bootstrap_diff(np.array(a), np.array(b), samples) if a and b else None
+                cells.append("-" if e is None else f"{e.mean:+.1f} [{e.low:+.1f}, {e.high:+.1f}]")
+            label = f"{algorithm_spec(algo).label} - {ref_label}"
+            lines.append(f"| {task} | {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def plot(path: Path, found: dict[tuple[str, str], ShiftCell], tasks: list[str],
          algos: list[str], samples: int) -> Path:  # fmt: skip
     """Shift severity: per task, each algorithm's success on seen (hollow) and unseen (filled)
@@ -142,9 +187,10 @@ def write_runs_csv(path: Path, found: dict[tuple[str, str], ShiftCell]) -> Path:
 
 
 def write_shifts(out: Path, header: list[str], found: dict[tuple[str, str], ShiftCell],
-                 tasks: list[str], algos: list[str], samples: int,
-                 notes: list[str]) -> Path:  # fmt: skip
-    """``SHIFTS.md`` (table, figure) and ``shifts_runs.csv`` in ``out``."""
+                 tasks: list[str], algos: list[str], samples: int, notes: list[str],
+                 reference: str = "iql") -> Path:  # fmt: skip
+    """``SHIFTS.md`` (tables, figure) and ``shifts_runs.csv`` in ``out``; the penalised
+    algorithms are compared with ``reference``."""
     out.mkdir(parents=True, exist_ok=True)
     figure = plot(out / "figures" / "shift_severity.png", found, tasks, algos, samples)
     lines = [*header, "## Seen and unseen goals", "",
@@ -153,7 +199,16 @@ def write_shifts(out: Path, header: list[str], found: dict[tuple[str, str], Shif
              "evaluation covers only [0.55, 0.8] m, so every goal is unseen). The gap is each "
              "run's seen minus unseen success, in points.", "",
              *shift_table(found, tasks, algos, samples), "",
-             f"![shift severity]({figure.relative_to(out)})", "", *notes]  # fmt: skip
+             f"![shift severity]({figure.relative_to(out)})", ""]  # fmt: skip
+    if sectors := sector_table(found, tasks, algos, samples):
+        lines += ["## Success per sector", "", "Sector 1 holds the data of `quarter`.", "",
+                  *sectors, ""]  # fmt: skip
+    if diffs := difference_table(found, tasks, algos, reference, samples):
+        lines += ["## Penalised minus reference", "",
+                  "Difference of the seed means, with the percentile-bootstrap 95% CI of the "
+                  "difference (seeds resampled independently); resolved where it excludes 0.", "",
+                  *diffs, ""]  # fmt: skip
+    lines += notes
     write_runs_csv(out / "shifts_runs.csv", found)
     report = out / "SHIFTS.md"
     report.write_text("\n".join(lines))
