@@ -17,7 +17,13 @@ from disa_iql.data import open_dataset
 from disa_iql.errors import ConfigError
 from disa_iql.evaluate import evaluate_policy, evaluation_goals
 from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.reproduce.shifts import ShiftCell, difference_table, sector_table, seen_unseen
+from disa_iql.reproduce.shifts import (
+    ShiftCell,
+    difference_table,
+    plot_sectors,
+    sector_table,
+    seen_unseen,
+)
 from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.config import check_dataset_matches
 from envs.controllers import ScriptedController
@@ -137,7 +143,7 @@ def _cell(algo: str, successes: list[float], **sectors: list[float]) -> ShiftCel
     return ShiftCell(CellRuns(Cell("quarter", algo, "count"), runs), [seen_unseen(r) for r in runs])
 
 
-def test_sector_and_difference_tables_by_hand():
+def test_sector_and_difference_tables_by_hand(tmp_path):
     sectors = {f"sector{k}_success_rate": [0.1 * k, 0.1 * k + 0.2] for k in range(4)}
     found = {("quarter", "iql"): _cell("iql", [0.5, 0.6], **sectors),
              ("quarter", "disa_iql"): _cell("disa_iql", [0.7, 0.8])}  # fmt: skip
@@ -150,6 +156,8 @@ def test_sector_and_difference_tables_by_hand():
         diffs[2].startswith("| quarter | DiSA-IQL - IQL | +20.0 [") and diffs[2].count("+20.0") == 2
     )
     assert difference_table(found, ["quarter"], ["disa_iql"], "iql", 1000) == []
+    png = plot_sectors(tmp_path / "sectors.png", found, "quarter", ["iql", "disa_iql"], 1000)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow  # about a minute; the attribution smoke study runs by default

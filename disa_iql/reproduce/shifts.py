@@ -112,8 +112,7 @@ def sector_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algo
     lines = []
     for task in tasks:
         for algo in algos:
-            runs = found[(task, algo)].runs.runs
-            if not runs or "sector0_success_rate" not in runs[0].metrics:
+            if not (runs := _sector_runs(found, task, algo)):
                 continue
             cells = [format_estimate(bootstrap_ci(np.array(
                 [100.0 * r.metrics[f"sector{k}_success_rate"] for r in runs]), samples=samples), 1)
@@ -123,6 +122,40 @@ def sector_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algo
         return []
     head = " | ".join(f"sector {k} ({90 * k}-{90 * (k + 1)} deg)" for k in range(SECTORS))
     return [f"| task | algorithm | {head} |", "|---|---|" + "---:|" * SECTORS, *lines]
+
+
+def _sector_runs(found: dict[tuple[str, str], ShiftCell], task: str, algo: str) -> list[Run]:
+    """The runs of ``(task, algo)`` if they have per-sector metrics, else none."""
+    runs = found[(task, algo)].runs.runs
+    return runs if runs and "sector0_success_rate" in runs[0].metrics else []
+
+
+def plot_sectors(path: Path, found: dict[tuple[str, str], ShiftCell], task: str,
+                 algos: list[str], samples: int) -> Path:  # fmt: skip
+    """Success per sector of ``task`` (mean, 95% CI), one bar per algorithm and sector."""
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    shown = [a for a in algos if _sector_runs(found, task, a)]
+    width, x = 0.8 / max(1, len(shown)), np.arange(SECTORS)
+    for k, algo in enumerate(shown):
+        runs = _sector_runs(found, task, algo)
+        est = [
+            bootstrap_ci(
+                np.array([100.0 * r.metrics[f"sector{s}_success_rate"] for r in runs]),
+                samples=samples,
+            )
+            for s in range(SECTORS)
+        ]
+        err = np.array([[e.mean - e.low, e.high - e.mean] for e in est]).T
+        spec = algorithm_spec(algo)
+        ax.bar(x + (k - (len(shown) - 1) / 2) * width, [e.mean for e in est], width, yerr=err,
+               capsize=2, color=spec.color, label=spec.label)  # fmt: skip
+    ax.set_xticks(x, [f"sector {s}\n{90 * s}-{90 * (s + 1)} deg" for s in range(SECTORS)])
+    ax.set(ylabel="success rate (%)", ylim=(0, 105),
+           title=f"{task}: success per sector (mean, 95% CI)")  # fmt: skip
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
 
 
 def difference_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str],
@@ -203,6 +236,11 @@ def write_shifts(out: Path, header: list[str], found: dict[tuple[str, str], Shif
     if sectors := sector_table(found, tasks, algos, samples):
         lines += ["## Success per sector", "", "Sector 1 holds the data of `quarter`.", "",
                   *sectors, ""]  # fmt: skip
+        for task in tasks:
+            if any(_sector_runs(found, task, a) for a in algos):
+                png = plot_sectors(out / "figures" / f"sectors_{task}.png", found, task, algos,
+                                   samples)  # fmt: skip
+                lines += [f"![{task} per sector]({png.relative_to(out)})", ""]
     if diffs := difference_table(found, tasks, algos, reference, samples):
         lines += ["## Penalised minus reference", "",
                   "Difference of the seed means, with the percentile-bootstrap 95% CI of the "
