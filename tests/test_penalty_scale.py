@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -15,7 +16,14 @@ from test_reproduce import _reproduce
 from train_helpers import TINY_RUN
 
 from disa_iql.data import open_dataset
-from disa_iql.reproduce.penalty_scale import ScalePoint, scale_points
+from disa_iql.reproduce.collect import Cell, CellRuns, Run
+from disa_iql.reproduce.penalty_scale import (
+    PointRuns,
+    ScalePoint,
+    reading,
+    scale_points,
+    scale_table,
+)
 from disa_iql.train.app import CONFIG_DIR, make_buffer
 from disa_iql.train.calibrate import mean_penalties, penalty_config
 from disa_iql.train.checkpoint import RunMeta, build_algorithm
@@ -80,3 +88,23 @@ def test_smoke_penalty_scale_study_end_to_end(tmp_path):
     assert (results / "figures" / "penalty_scale.png").read_bytes()[:4] == b"\x89PNG"
     assert len((results / "penalty_scale_runs.csv").read_text().splitlines()) == 1 + 4
     assert "disa_iql.train.calibrate" in output
+
+
+def _runs(rates: list[float], missing: list[int] = ()) -> CellRuns:
+    runs = [Run(k, Path("."), {"success_rate": r, "right_success_rate": r}, [], 0.0, {})
+            for k, r in enumerate(rates)]  # fmt: skip
+    return CellRuns(Cell("ood", "disa_iql", "count"), runs, list(missing))
+
+
+def test_partial_points_show_their_seeds_and_stay_out_of_the_reading():
+    reference = _runs([0.90, 0.91, 0.92])
+    found = [PointRuns(ScalePoint("count", 0.1, 0.1), _runs([0.95, 0.96, 0.97])),
+             PointRuns(ScalePoint("count", 0.3, 0.3), _runs([0.99], missing=[1, 2]))]  # fmt: skip
+    table = scale_table(found, reference, "IQL", 1000)
+    assert table[2].startswith("| IQL (reference) | - | - | 3 of 3 | 91.0 [")
+    assert "| count | 0.3 | 0.3 | 1 of 3 | 99.0 [99.0, 99.0] |" in table[4]
+    (line,) = reading(found, reference, "IQL", 1000)
+    # the best complete point is 0.1 (+5 points, resolved); the 1-seed 0.3 point is not read
+    assert (
+        line.startswith("`count`: best mean at scale 0.1, +5.0 [") and "above IQL at 0.1," in line
+    )

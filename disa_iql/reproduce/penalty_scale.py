@@ -119,29 +119,35 @@ METRICS = (("success (%)", "success_rate"), ("unseen half (%)", "right_success_r
 
 def scale_table(found: list[PointRuns], reference: CellRuns, ref_label: str,
                 samples: int) -> list[str]:  # fmt: skip
-    """Markdown: kind, nominal scale, alpha_0, success and unseen-half success (95% CI)."""
-    head = ["penalty", "nominal scale", "alpha_0", *(m[0] for m in METRICS)]
-    lines = ["| " + " | ".join(head) + " |", "|---|---:|---:" + "|---:" * len(METRICS) + "|"]
-    ref = [format_estimate(_estimate(reference, key, samples), 1) for _, key in METRICS]
-    lines.append(f"| {ref_label} (reference) | - | - | " + " | ".join(ref) + " |")
+    """Markdown: kind, nominal scale, alpha_0, seeds finished, success and unseen-half
+    success (95% CI)."""
+    head = ["penalty", "nominal scale", "alpha_0", "seeds", *(m[0] for m in METRICS)]
+    lines = ["| " + " | ".join(head) + " |", "|---|---:|---:|---:" + "|---:" * len(METRICS) + "|"]
+
+    def row(runs: CellRuns) -> str:
+        seeds = f"{len(runs.runs)} of {len(runs.runs) + len(runs.missing)}"
+        cells = [format_estimate(_estimate(runs, key, samples), 1) for _, key in METRICS]
+        return " | ".join([seeds, *cells])
+
+    lines.append(f"| {ref_label} (reference) | - | - | {row(reference)} |")
     for pr in found:
         p = pr.point
-        cells = [format_estimate(_estimate(pr.runs, key, samples), 1) for _, key in METRICS]
-        lines.append(f"| {p.kind} | {p.nominal:g} | {p.alpha_0:.4g} | " + " | ".join(cells) + " |")
+        lines.append(f"| {p.kind} | {p.nominal:g} | {p.alpha_0:.4g} | {row(pr.runs)} |")
     return lines
 
 
 def reading(found: list[PointRuns], reference: CellRuns, ref_label: str,
             samples: int) -> list[str]:  # fmt: skip
     """Per kind: its best scale, and the scales whose difference from the reference (95%
-    bootstrap CI of the difference of means) lies above or below 0 (generated)."""
+    bootstrap CI of the difference of means) lies above or below 0 (generated), over the
+    points whose every seed finished (partial points are in the table only)."""
     if not reference.runs:
         return []
     ref = reference.values("success_rate") * 100.0
     out = []
     for kind in dict.fromkeys(pr.point.kind for pr in found):
         rows = [(pr.point, pr.runs.values("success_rate") * 100.0) for pr in found
-                if pr.point.kind == kind and pr.runs.runs]  # fmt: skip
+                if pr.point.kind == kind and pr.runs.runs and not pr.runs.missing]  # fmt: skip
         if not rows:
             continue
         diffs = [(p, bootstrap_diff(v, ref, samples=samples)) for p, v in rows]
