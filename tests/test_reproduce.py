@@ -251,3 +251,17 @@ def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
     assert grid.emulated_bf16(p, list(p.algos)) == []
     monkeypatch.setattr(grid, "native_cpu_bf16", lambda: True)
     assert grid.emulated_bf16(p, ["cql"]) == []
+
+
+@pytest.mark.parametrize("what", ["tables", "shifts"])
+def test_report_only_without_runs_writes_nothing(tmp_path, what):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "REPORT.md").write_text("the committed report")
+    command = [sys.executable, "-m", "disa_iql.reproduce", "profile=smoke", f"what={what}",
+               f"runs_dir={tmp_path / 'empty'}", f"profile.results_dir={results}",
+               "report_only=true"]  # fmt: skip
+    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "no finished run of this study under" in proc.stderr
+    assert (results / "REPORT.md").read_text() == "the committed report"
+    assert sorted(p.name for p in results.iterdir()) == ["REPORT.md"]

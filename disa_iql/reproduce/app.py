@@ -61,6 +61,17 @@ def check_finished(report: Path, cells: list) -> Path:
     return report
 
 
+def require_runs(cells: list, sweep: Path) -> None:
+    """A ``ReproduceError`` when no cell holds a single finished run: nothing is written,
+    so a wrong ``runs_dir`` never replaces a report with one of ``missing`` cells."""
+    if not any(c.runs for c in cells):
+        raise ReproduceError(
+            f"no finished run of this study under {sweep}: no report written (the reports "
+            "already there are kept); check runs_dir and profile, or run without "
+            "report_only=true to train"
+        )
+
+
 def warn_emulated_bf16(profile: DictConfig, algos: list[str]) -> None:
     """Print a warning naming the algo configs that would run bf16 on a CPU emulating it."""
     if slow := emulated_bf16(profile, algos):
@@ -103,6 +114,7 @@ def baseline_study(cfg: DictConfig, command: str) -> Path:
         write_wall_time(timing_file, command, t0)
     found = baselines.collect_variants(sweep, tasks, seeds, profile.penalty)
     cells = [c for vr in found for c in vr.by_task.values()]
+    require_runs(cells, sweep)
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
     config = OmegaConf.to_container(profile, resolve=True)
     ctx = ReportContext(config, command, seeds, sweep, grid_timing)
@@ -147,6 +159,7 @@ def attribution_study(cfg: DictConfig, command: str) -> Path:
         write_wall_time(timing_file, command, t0)
     found = attribution.collect_rows(sweep, rows, algos, tasks, seeds, profile.penalty)
     cells = [c for rr in found for c in rr.by.values()]
+    require_runs(cells, sweep)
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None
     config = OmegaConf.to_container(profile, resolve=True)
     ctx = ReportContext(config, command, seeds, sweep, grid_timing)
@@ -243,12 +256,14 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
     if ablation:
         cells = [Cell(tasks[0], algo_name(profile.ablation_algo), p) for p in penalties]
         found = collect(sweep, cells, seeds)
+        require_runs(list(found.values()), sweep)
         section, scale_cells = scale_study(cfg, sweep, out) if profile.ablation_scales else ([], [])
         report = write_ablation(out, ctx, list(found.values()), cfg.bootstrap_samples, section)
         return check_finished(report, [*found.values(), *scale_cells])
     elif shift:
         found_shifts = shifts.collect_shifts(sweep, tasks, names, profile.penalty, seeds)
         cells = [sc.runs for sc in found_shifts.values()]
+        require_runs(cells, sweep)
         top = header("Harder distribution shifts: seen and unseen goals", ctx, cells)
         report = shifts.write_shifts(out, top, found_shifts, tasks, names, cfg.bootstrap_samples,
                                      notes(out, "SHIFTS_NOTES.md"))  # fmt: skip
@@ -259,6 +274,7 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         by_task = {t: list(collect(sweep, [Cell(t, n, profile.penalty) for n in names],
                                    seeds).values()) for t in tasks}  # fmt: skip
         found = {c.cell: c for cells in by_task.values() for c in cells}
+        require_runs(list(found.values()), sweep)
         report = write_report(out, ctx, by_task, cfg.bootstrap_samples, cfg.trajectory_episodes)
         for table in sorted(out.glob("table*.md")):  # the summary: each table as written
             print(f"\n{table.read_text().rstrip()}")
