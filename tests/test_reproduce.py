@@ -249,6 +249,8 @@ def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
     assert grid.emulated_bf16(p, list(p.algos)) == ["cql_fast"]  # algo=cql_fast's default
     p.algo_overrides = {"cql_fast": ["algo.precision=fp32"]}
     assert grid.emulated_bf16(p, list(p.algos)) == []
+    p.train_overrides = ["experiment.precision=bf16"]
+    assert grid.emulated_bf16(p, ["iql", "cql_fast"]) == ["iql", "cql_fast"]
     monkeypatch.setattr(grid, "native_cpu_bf16", lambda: True)
     assert grid.emulated_bf16(p, ["cql"]) == []
 

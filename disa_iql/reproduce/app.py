@@ -26,6 +26,7 @@ from disa_iql.reproduce.grid import (
     algo_name,
     emulated_bf16,
     ensure_datasets,
+    has_algo_precision,
     run_command,
     sweep_dir,
     training_commands,
@@ -75,11 +76,13 @@ def require_runs(cells: list, sweep: Path) -> None:
 def warn_emulated_bf16(profile: DictConfig, algos: list[str]) -> None:
     """Print a warning naming the algo configs that would run bf16 on a CPU emulating it."""
     if slow := emulated_bf16(profile, algos):
-        fix = " ".join(f"'+profile.algo_overrides.{a}=[\"algo.precision=fp32\"]'" for a in slow)
-        print(f"warning: {', '.join(slow)} ask for bf16 (algo.precision) and this CPU emulates "
-              "it (no AMX or AVX512-BF16): their runs take about 14x longer than in fp32 "
-              "(`python benchmarks/bench_grid.py` projects the grid here). For fp32, add "
-              f"{fix} and another runs_dir (a different run "
+        fix = " ".join(f"'+profile.algo_overrides.{a}=[\"algo.precision=fp32\"]'"
+                       for a in slow if has_algo_precision(a))  # fmt: skip
+        print(f"warning: {', '.join(slow)} ask for bf16 matmuls (algo.precision or "
+              "experiment.precision) and this CPU emulates them (no AMX or AVX512-BF16): their "
+              "runs take about 14x longer than in fp32 (`python benchmarks/bench_grid.py` "
+              f"projects the grid here). For fp32, add {fix} (and no "
+              "experiment.precision=bf16) and another runs_dir (a different run "
               "config)", flush=True)  # fmt: skip
 
 

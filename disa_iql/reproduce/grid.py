@@ -164,7 +164,7 @@ def algo_name(config: str) -> str:
 
 def algo_setting(config: str, key: str) -> Any:
     """``key`` of the algo config ``config`` without overrides: the value in its YAML variant
-    (or in the config that extends), else the registered dataclass's default."""
+    (or in the config it extends), else the registered dataclass's default."""
     if config in ALGORITHMS:
         return getattr(ALGORITHMS[config].config(), key)
     path = ALGO_DIR / f"{config}.yaml"
@@ -180,18 +180,29 @@ def algo_setting(config: str, key: str) -> Any:
     return algo_setting(parents[0], key)
 
 
+def has_algo_precision(config: str) -> bool:
+    """Whether the algo config ``config`` has an ``algo.precision`` (CQL's sampled actions)."""
+    return "precision" in algorithm_spec(algo_name(config)).config.__dataclass_fields__
+
+
 def emulated_bf16(profile: ProfileConfig, algos: list[str]) -> list[str]:
-    """The algo configs of ``algos`` whose runs would ask for bf16 (CQL's ``algo.precision``)
-    on this machine's CPU when it emulates bf16 (about 14x slower than fp32; BENCHMARKS.md)
-    and no GPU is there to train on; the profile's overrides count."""
+    """The algo configs of ``algos`` whose runs would ask for bf16 matmuls (CQL's
+    ``algo.precision``, or ``experiment.precision``) on this machine's CPU when it emulates
+    bf16 (about 14x slower than fp32; BENCHMARKS.md) and no GPU is there to train on; the
+    profile's overrides count."""
     if native_cpu_bf16() or torch.cuda.is_available():
         return []
+
+    def last(overrides: list[str], key: str) -> str | None:
+        values = [o.split("=", 1)[1] for o in overrides if o.startswith(f"{key}=")]
+        return values[-1] if values else None
+
     found = []
     for algo in algos:
-        if "precision" not in algorithm_spec(algo_name(algo)).config.__dataclass_fields__:
-            continue
-        overrides = [*profile.train_overrides, *(profile.get("algo_overrides") or {}).get(algo, [])]
-        set_here = [o.split("=", 1)[1] for o in overrides if o.startswith("algo.precision=")]
-        if (set_here[-1] if set_here else algo_setting(algo, "precision")) == "bf16":
+        own = (profile.get("algo_overrides") or {}).get(algo, [])
+        overrides = [*profile.train_overrides, *own]
+        algo_precision = (last(overrides, "algo.precision") or algo_setting(algo, "precision")
+                          if has_algo_precision(algo) else None)  # fmt: skip
+        if "bf16" in (last(overrides, "experiment.precision"), algo_precision):
             found.append(algo)
     return found
