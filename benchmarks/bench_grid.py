@@ -28,7 +28,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_losses import ACT, OBS, _batch  # noqa: E402
+from bench_losses import ACT, OBS, _batch, _rate, _update  # noqa: E402
 
 from disa_iql.algorithms import make_algorithm  # noqa: E402
 from disa_iql.evaluate import evaluate_policy  # noqa: E402
@@ -47,13 +47,9 @@ def _algo_config(algo: str, experiment: str, *overrides: str) -> tuple[dict, dic
 
 
 def _steps_per_s(algo_cfg: dict, steps: int) -> float:
-    algo, batch = make_algorithm(algo_cfg, OBS, ACT), _batch()
-    for _ in range(2):
-        algo.update(batch.clone())
-    start = time.perf_counter()
-    for _ in range(steps):
-        algo.update(batch.clone())
-    return steps / (time.perf_counter() - start)
+    step = _update(make_algorithm(algo_cfg, OBS, ACT), _batch())
+    _rate(step, 2)  # warm-up
+    return _rate(step, steps)
 
 
 def _eval_s(goals: int, max_steps: int) -> float:

@@ -193,13 +193,14 @@ class FusedCQLLoss(CQLLoss):
             "loss_actor": self._reduce_loss(loss_actor, tensordict=tensordict),
             "loss_actor_bc": self._reduce_loss(loss_actor_bc, tensordict=tensordict),
             "loss_qvalue": self._reduce_loss(loss_qvalue, tensordict=tensordict),
-            "loss_cql": self._reduce_loss(cql.sum(0), tensordict=tensordict),
             "loss_alpha": self.alpha_loss(
                 {keys.log_prob: log_prob.detach()}, mask_tensordict=tensordict
             )[0],
         }
         if self.with_lagrange:
             out |= self._lagrange_terms(gap)
+        else:
+            out["loss_cql"] = self._reduce_loss(cql.sum(0), tensordict=tensordict)
         td_loss = self._output(out, log_prob, tensordict)
         self._clear_weakrefs(tensordict, td_loss, *_PARAM_NAMES)
         return td_loss

@@ -114,9 +114,7 @@ def sector_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algo
         for algo in algos:
             if not (runs := _sector_runs(found, task, algo)):
                 continue
-            cells = [format_estimate(bootstrap_ci(np.array(
-                [100.0 * r.metrics[f"sector{k}_success_rate"] for r in runs]), samples=samples), 1)
-                for k in range(SECTORS)]  # fmt: skip
+            cells = [format_estimate(e, 1) for e in _sector_estimates(runs, samples)]
             lines.append(f"| {task} | {algorithm_spec(algo).label} | " + " | ".join(cells) + " |")
     if not lines:
         return []
@@ -130,6 +128,12 @@ def _sector_runs(found: dict[tuple[str, str], ShiftCell], task: str, algo: str) 
     return runs if runs and "sector0_success_rate" in runs[0].metrics else []
 
 
+def _sector_estimates(runs: list[Run], samples: int) -> list[Estimate]:
+    """Success (%) per sector over ``runs``, mean and 95% CI, sectors in order."""
+    return [bootstrap_ci(np.array([100.0 * r.metrics[f"sector{k}_success_rate"] for r in runs]),
+                         samples=samples) for k in range(SECTORS)]  # fmt: skip
+
+
 def plot_sectors(path: Path, found: dict[tuple[str, str], ShiftCell], task: str,
                  algos: list[str], samples: int) -> Path:  # fmt: skip
     """Success per sector of ``task`` (mean, 95% CI), one bar per algorithm and sector."""
@@ -139,13 +143,7 @@ def plot_sectors(path: Path, found: dict[tuple[str, str], ShiftCell], task: str,
     width, x = 0.8 / max(1, len(shown)), np.arange(SECTORS)
     for k, algo in enumerate(shown):
         runs = _sector_runs(found, task, algo)
-        est = [
-            bootstrap_ci(
-                np.array([100.0 * r.metrics[f"sector{s}_success_rate"] for r in runs]),
-                samples=samples,
-            )
-            for s in range(SECTORS)
-        ]
+        est = _sector_estimates(runs, samples)
         err = np.array([[e.mean - e.low, e.high - e.mean] for e in est]).T
         spec = algorithm_spec(algo)
         ax.bar(x + (k - (len(shown) - 1) / 2) * width, [e.mean for e in est], width, yerr=err,
