@@ -24,9 +24,10 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from disa_iql.data import open_dataset
-from disa_iql.train.app import CONFIG_DIR, make_buffer
+from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.checkpoint import RunMeta, build_algorithm
 from disa_iql.train.config import apply_experiment_learning_rate
+from disa_iql.train.seed_run import make_buffer
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKER = ROOT / "benchmarks" / "d3rlpy_worker.py"

@@ -23,8 +23,9 @@ from omegaconf import OmegaConf
 
 from disa_iql.data import open_dataset
 from disa_iql.evaluate import evaluate_policy
-from disa_iql.train.app import CONFIG_DIR, make_buffer
+from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.checkpoint import RunMeta, build_algorithm, env_policy
+from disa_iql.train.seed_run import make_buffer
 
 DEFAULT_STEPS, DEFAULT_EVALS = 60_000, 60_000 // 5_000
 

@@ -233,7 +233,7 @@ def test_authors_cql_protocol_builds_the_switches_into_the_loss():
 
 
 def test_bf16_on_a_cpu_that_emulates_it_is_warned(monkeypatch, capsys):
-    from disa_iql.train import app
+    from disa_iql.train import seed_run as app
 
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32])

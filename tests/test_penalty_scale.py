@@ -24,9 +24,10 @@ from disa_iql.reproduce.penalty_scale import (
     scale_points,
     scale_table,
 )
-from disa_iql.train.app import CONFIG_DIR, make_buffer
+from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.calibrate import mean_penalties, penalty_config
 from disa_iql.train.checkpoint import RunMeta, build_algorithm
+from disa_iql.train.seed_run import make_buffer
 
 
 def test_calibration_is_the_batch_mean_penalty_at_step_0(tiny_dataset):

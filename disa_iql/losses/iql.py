@@ -114,17 +114,20 @@ class FusedIQLLoss(IQLLoss):
             return ensemble_forward(target_layers, q_input).squeeze(-1).min(0)[0]
 
     def _next_state_value(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor | None]:
-        """V(s') under the (detached) target value parameters, ``[B, 1]``, and optionally its
-        gradient w.r.t. the next observation(s), ``[B, obs_dim]``."""
+        """V(s') under the detached value parameters (IQL's V has no target copy),
+        ``[B, 1]``, and optionally its gradient w.r.t. the next observation(s),
+        ``[B, obs_dim]`` (``torch.func.grad``: also under a seed-stacked ``vmap``)."""
         next_x = cat_keys(tensordict.get("next"), self.value_network.in_keys)
-        params = self.target_value_network_params
+        params = self.value_network_params.detach()
         if not self._needs_next_value_grad:
             with torch.no_grad():
                 return self._value_fn(params, next_x), None
-        with torch.enable_grad():
-            next_x = next_x.detach().requires_grad_(True)
-            next_value = self._value_fn(params, next_x)
-            (grad,) = torch.autograd.grad(next_value.sum(), next_x)
+
+        def summed(x: Tensor) -> tuple[Tensor, Tensor]:
+            value = self._value_fn(params, x)
+            return value.sum(), value
+
+        grad, next_value = torch.func.grad(summed, has_aux=True)(next_x.detach())
         return next_value.detach(), grad
 
     @dispatch

@@ -13,12 +13,17 @@ restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and write
     run_dir/curves.png                    periodic evaluations against steps
     run_dir/results.json                  final metrics, losses, timings
     run_dir/wandb/                        offline wandb run (unless logger.wandb=disabled)
+
+``seeds=[0,1,2]`` trains those seeds in one job, stacked into one vmapped update
+(:mod:`disa_iql.algorithms.stacked`), each writing the run directory above of its own
+single-seed run (:func:`seed_run_dirs`); one seed's run is :mod:`disa_iql.train.seed_run`.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -28,40 +33,26 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
-from torchrl.data import ReplayBuffer
-from torchrl.record.loggers import Logger
-from torchrl.record.loggers.wandb import WandbLogger
+from tensordict import TensorDictBase
 
-from disa_iql.algorithms import Algorithm, run_tag
-from disa_iql.counts import VisitationCounter
-from disa_iql.data import OfflineDataset, Preprocess, open_dataset
+from disa_iql.algorithms.stacked import StackedAlgorithm
+from disa_iql.data import open_dataset
 from disa_iql.data.validate import read_metadata
 from disa_iql.errors import reported_errors
-from disa_iql.evaluate import evaluate_policy, save_evaluation
-from disa_iql.runinfo import MetricsTable, code_version, native_cpu_bf16, write_json
-from disa_iql.train.checkpoint import (
-    LATEST,
-    RunMeta,
-    build_algorithm,
-    checkpoints_in,
-    env_policy,
-    load_resumable,
-    restore,
-    save_checkpoint,
-)
+from disa_iql.train.checkpoint import LATEST, checkpoints_in, load_resumable
 from disa_iql.train.config import (
-    MATMUL_DTYPES,
     RUNTIME_KEYS,
     ConfigError,
     apply_experiment_learning_rate,
     check_dataset_matches,
     resolve_device,
+    seed_run_dirs,
     upgrade_config,
     validate,
 )
-from disa_iql.train.figures import plot_training_curves
 from disa_iql.train.lock import RunLock
 from disa_iql.train.loop import train_loop
+from disa_iql.train.seed_run import SeedRun
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
@@ -146,180 +137,99 @@ def resume_state(path: Path, cfg: DictConfig, config: dict[str, Any]) -> dict[st
     return state
 
 
-def make_buffer(
-    ds: OfflineDataset, algo: Algorithm, cfg: DictConfig, device: torch.device,
-    sampler: torch.Generator,
-) -> tuple[ReplayBuffer, dict[str, Any]]:  # fmt: skip
-    """Replay buffer of preprocessed samples (``cfg.preprocess``) on ``device``, drawing
-    indices from ``sampler``.
-
-    Only the keys the loss and the preprocessing transforms read are kept (less to index per
-    sample and to copy to a GPU).
-    When the loss reads ``visit_count`` (a penalty that needs N(s, a)), the counts are
-    computed once per transition (fitted on the dataset) and stored as a ``visit_count``
-    [N, 1] column.
-    """
-    preprocess = Preprocess.from_config(cfg.preprocess)
-    transform = ds.normalizer(preprocess)
-    keys = [*algo.loss.in_keys, *(key for part in transform for key in part.in_keys)]
-    data, info = ds.data.select(*keys, strict=False), {}
-    if "visit_count" in algo.loss.in_keys:
-        c = cfg.counts
-        counter = VisitationCounter(c.num_tables, target_median=c.target_median, seed=c.seed)
-        obs, act = data["observation"], data["action"]
-        info = vars(counter.fit(obs, act))
-        data.set("visit_count", counter.counts(obs, act).unsqueeze(-1))
-    on_device = OfflineDataset(ds.path, ds.metadata, data.to(device))
-    buffer = on_device.replay_buffer(
-        cfg.experiment.batch_size, generator=sampler, preprocess=preprocess
-    )
-    return buffer, info
-
-
-def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
-    """Print a warning when a run asks for bf16 matmuls on a CPU that emulates them."""
-    asked = [key for key, on in (
-        ("experiment.precision", algo.matmul_dtype == torch.bfloat16),
-        ("algo.precision", getattr(algo.loss, "precision", None) == "bf16"),
-    ) if on]  # fmt: skip
-    if device.type == "cpu" and asked and not native_cpu_bf16():
-        print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
-              "AMX or AVX512-BF16): its bf16 matmuls are emulated, about 14x slower than fp32 "
-              f"(BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a different "
-              "run config)")  # fmt: skip
-
-
-def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
-    """The TorchRL loggers beside the plain ``metrics.csv``/``metrics.json`` copy: wandb
-    unless ``logger.wandb=disabled``."""
-    loggers: list[Logger] = []
-    mode = config["logger"]["wandb"]
-    if mode != "disabled":
-        loggers.append(
-            WandbLogger(
-                exp_name=name,
-                offline=mode == "offline",
-                save_dir=str(run_dir),
-                project=cfg.logger.project,
-                config=config,
-                group=name,
-            )
-        )
-    return loggers
-
-
 def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
-    """Train (or resume) the run of ``cfg`` in ``run_dir`` and evaluate it; returns results."""
+    """Train (or resume) the run of ``cfg`` in ``run_dir`` and evaluate it; returns results.
+
+    With ``cfg.seeds`` (e.g. ``[0, 1, 2]``) the job trains every listed seed, stacked into one
+    vmapped update (:mod:`disa_iql.algorithms.stacked`), each in its own run directory
+    (:func:`seed_run_dirs`), and returns the results of ``cfg.seed``'s."""
     dataset_root = Path(to_absolute_path(cfg.task.dataset))
     validate(cfg, dataset_root)
     apply_experiment_learning_rate(cfg)
     device = resolve_device(cfg.device)
     torch.set_num_threads(cfg.threads)
-    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     check_dataset_matches(cfg, read_metadata(dataset_root))
-    with RunLock(run_dir):  # one writer per run directory
-        return _train(cfg, run_dir, config, dataset_root, device)
+    seeds = list(cfg.seeds)
+    runs = []
+    for seed, seed_dir in zip(seeds or [cfg.seed], seed_run_dirs(run_dir, cfg.seed, seeds),
+                              strict=True):  # fmt: skip
+        seed_cfg = cfg.copy()
+        seed_cfg.seed, seed_cfg.seeds = seed, []
+        runs.append((seed_cfg, seed_dir))
+    with ExitStack() as locks:
+        for _, seed_dir in runs:
+            locks.enter_context(RunLock(seed_dir))  # one writer per run directory
+        results = _train(runs, dataset_root, device, stacked=seeds or None)
+    return results[runs.index(next(r for r in runs if r[0].seed == cfg.seed))]
 
 
-def _train(
-    cfg: DictConfig, run_dir: Path, config: dict[str, Any], dataset_root: Path,
-    device: torch.device,
-) -> dict[str, Any]:  # fmt: skip
-    """:func:`run` once the run directory is locked: resume or start, train, evaluate."""
+def _finished_or_state(
+    cfg: DictConfig, run_dir: Path, config: dict[str, Any]
+) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """``(results, None)`` for a finished run, else ``(None, checkpoint state or None)``."""
     check_same_run(run_dir, config)
     ckpt_path = run_dir / "checkpoints" / LATEST
     no_checkpoint = not checkpoints_in(ckpt_path.parent)
     if cfg.resume and no_checkpoint and (found := finished_results(run_dir, config)):
         print(f"{run_dir} is complete (results.json of the same config); kept")
-        return found
+        return found, None
     state = resume_state(ckpt_path, cfg, config)
     done = state is not None and state["step"] >= cfg.experiment.steps
     if done and (run_dir / "results.json").exists():
         print(f"{run_dir} is complete (step {state['step']}); results.json kept")
-        return json.loads((run_dir / "results.json").read_text())
+        return json.loads((run_dir / "results.json").read_text()), None
+    return None, state
+
+
+def _train(
+    runs: list[tuple[DictConfig, Path]], dataset_root: Path, device: torch.device,
+    stacked: list[int] | None,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """:func:`run` once the run directories are locked: each run resumed or started (or kept
+    when finished), trained (stacked when there are several), evaluated; results in order."""
+    results: list[dict[str, Any] | None] = []
+    todo: list[tuple[int, DictConfig, Path, dict[str, Any], dict[str, Any] | None]] = []
+    for index, (cfg, run_dir) in enumerate(runs):
+        config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+        found, state = _finished_or_state(cfg, run_dir, config)
+        results.append(found)
+        if found is None:
+            todo.append((index, cfg, run_dir, config, state))
+    if not todo:
+        return results
+    starts = {0 if state is None else int(state["step"]) for *_, state in todo}
+    if len(starts) > 1:
+        dirs = ", ".join(str(run_dir) for _, _, run_dir, _, _ in todo)
+        raise ConfigError(
+            f"stacked seeds must continue from the same step, but their checkpoints are at "
+            f"steps {sorted(starts)} ({dirs}); resume them one per job (seed=<k>, no seeds=)"
+        )
     ds = open_dataset(dataset_root)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(config, run_dir / "config.yaml")
-    write_json(run_dir / "config.json", config)
-    write_json(run_dir / "code_version.json", {"code_version": code_version()})
+    seed_runs = [SeedRun.build(cfg, run_dir, config, ds, device, state)
+                 for _, cfg, run_dir, config, state in todo]  # fmt: skip
+    algo = seed_runs[0].algo
+    if len(seed_runs) > 1:
+        algo = StackedAlgorithm.of([r.algo for r in seed_runs])
+        buffers = [r.buffer for r in seed_runs]
 
-    torch.manual_seed(cfg.seed)
-    meta = RunMeta.from_dataset(config, ds)
-    algo = build_algorithm(meta, device)
-    algo.matmul_dtype = MATMUL_DTYPES[cfg.experiment.precision]
-    warn_emulated_bf16(algo, device)
-    sampler = torch.Generator(device=device).manual_seed(cfg.seed)
-    buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
-    table = MetricsTable(run_dir / "metrics.csv")
-    start = 0
-    if state is not None:
-        restore(algo, state, sampler)
-        start, table.rows = int(state["step"]), list(state["metrics"])
-        print(f"resuming {run_dir} from step {start}")
-
-    penalty = config["algo"].get("penalty", {}).get("name")
-    name = f"{cfg.task.name}_{run_tag(cfg.algo.name, penalty)}_seed{cfg.seed}"
-    loggers = make_loggers(cfg, run_dir, name, config)
-    policy = env_policy(algo, meta, device)
-    task, exp = cfg.task, cfg.experiment
-
-    def evaluate(n_goals: int, seen: tuple | None = None):
-        return evaluate_policy(
-            policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
-            per_half=task.per_half, device=device, goal_region=task.eval_goal_region,
-            radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector, seen=seen,
-        )  # fmt: skip
-
-    def log(row: dict[str, Any]) -> None:
-        table.append(row)
-        for logger in loggers:
-            for key, value in row.items():
-                if key != "step":
-                    logger.log_scalar(key, value, step=row["step"])
-
-    def save(step: int) -> None:
-        save_checkpoint(ckpt_path, algo, meta, step, table.rows, sampler)
-
+        def sample() -> TensorDictBase:
+            return torch.stack([buffer.sample() for buffer in buffers])
+    else:
+        sample = seed_runs[0].buffer.sample
+    for seed_run in seed_runs:
+        seed_run.restore()
+    exp = runs[0][0].experiment
     try:
         t0 = time.perf_counter()
-        train_loop(algo, buffer, exp, start, lambda n: evaluate(n).metrics, log, save)
+        train_loop(algo, sample, exp, seed_runs[0].start, seed_runs)
         train_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        # the final evaluation also splits the goals by the dataset's region (seen_/unseen_)
-        result = evaluate(exp.final_eval_goals, (task.goal_region, list(task.radius_range)))
-        eval_s = time.perf_counter() - t0
-        for logger in loggers:
-            for key, value in result.metrics.items():
-                logger.log_scalar(f"final_{key}", value, step=exp.steps)
+        finals = [seed_run.final_evaluation() for seed_run in seed_runs]
     finally:
-        for logger in loggers:
-            if isinstance(logger, WandbLogger):
-                logger.experiment.finish()
-    title = f"{name}: success {result.metrics['success_rate']:.1%}"
-    save_evaluation(result, run_dir / "eval", title=title)
-    plot_training_curves(run_dir / "curves.png", table.rows, title=name)
-    last_losses = next(
-        (r for r in reversed(table.rows) if any(k.startswith("loss_") for k in r)), {}
-    )
-    results = {
-        "run": name,
-        "task": task.name,
-        "algo": cfg.algo.name,
-        "penalty": penalty,
-        "seed": cfg.seed,
-        "policy_head": cfg.algo.policy_head.name,
-        "preprocess": Preprocess.from_config(cfg.preprocess).to_dict(),
-        "steps": exp.steps,
-        "resumed_from": start,
-        "metrics": result.metrics,
-        "final_losses": {k: v for k, v in last_losses.items() if k != "step"},
-        "counts": count_stats,
-        "timing": {"train_s_this_launch": train_s, "final_eval_s": eval_s},
-        "device": str(device),
-        "code_version": code_version(),
-    }
-    write_json(run_dir / "results.json", results)
-    print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in result.metrics.items()))
+        for seed_run in seed_runs:
+            seed_run.close_loggers()
+    for (index, *_), seed_run, (result, eval_s) in zip(todo, seed_runs, finals, strict=True):
+        timing = {"train_s_this_launch": train_s, "final_eval_s": eval_s}
+        results[index] = seed_run.write_results(result, timing, stacked)
     return results
 
 

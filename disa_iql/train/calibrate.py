@@ -29,9 +29,10 @@ from disa_iql.data import open_dataset
 from disa_iql.errors import reported_errors
 from disa_iql.penalties import PENALTY_REGISTRY
 from disa_iql.runinfo import code_version, machine, write_json
-from disa_iql.train.app import CONFIG_DIR, make_buffer
+from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.checkpoint import RunMeta, build_algorithm
 from disa_iql.train.config import apply_experiment_learning_rate, validate
+from disa_iql.train.seed_run import make_buffer
 
 #: label -> (registered penalty, config fields set besides ``alpha_0``)
 SCALE_KINDS: dict[str, tuple[str, dict[str, Any]]] = {

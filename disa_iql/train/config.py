@@ -159,14 +159,35 @@ class TrainConfig:
     counts: CountsConfig = field(default_factory=CountsConfig)
     data_dir: str = "data"  # where the task datasets live (task.dataset: <data_dir>/<name>)
     seed: int = 0
+    #: e.g. [0, 1, 2]: train these seeds in one job, stacked (disa_iql.algorithms.stacked),
+    #: each in its own run directory (the job's with the seed replaced); []: only ``seed``
+    seeds: list[int] = field(default_factory=list)
     device: str = "auto"  # auto | cpu | cuda | cuda:<index>
     threads: int = 1  # torch intra-op threads (one per job in parallel multiruns)
     resume: bool = True  # continue from the run directory's latest checkpoint
 
 
 #: keys that may change between a run and its resumption
-RUNTIME_KEYS = ("logger", "device", "threads", "resume", "experiment.progress",
+RUNTIME_KEYS = ("logger", "device", "threads", "resume", "seeds", "experiment.progress",
                 "experiment.fail_at_step")  # fmt: skip
+
+
+def seed_run_dirs(output_dir: Path, seed: int, seeds: list[int]) -> list[Path]:
+    """The run directory of each of ``seeds``: the job's ``output_dir`` (``..._seed<seed>``)
+    with its seed replaced; ``[output_dir]`` without ``seeds``."""
+    if not seeds:
+        return [output_dir]
+    suffix = f"_seed{seed}"
+    if seed not in seeds or not output_dir.name.endswith(suffix):
+        raise ConfigError(
+            f"seeds={list(seeds)} trains each seed in its own run directory, named like the "
+            f"job's {output_dir.name!r} (which must end in _seed<seed>) with the seed replaced; "
+            f"seed={seed} must be one of them: add seed={seeds[0]}"
+        )
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds={list(seeds)} repeats a seed; list each seed once")
+    stem = output_dir.name[: -len(suffix)]
+    return [output_dir.with_name(f"{stem}_seed{k}") for k in seeds]
 
 
 def run_tag_of(algo: Any) -> str:

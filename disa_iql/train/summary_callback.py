@@ -18,6 +18,8 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from disa_iql.train.config import ConfigError, seed_run_dirs
+
 MANIFEST = ".jobs"
 COLUMNS = ("run", "task", "algo", "penalty", "seed", "steps", "status")
 
@@ -64,8 +66,13 @@ class SummaryCallback(Callback):
         hydra_cfg = HydraConfig.get()
         if hydra_cfg.mode != RunMode.MULTIRUN:
             return
+        output_dir = Path(hydra_cfg.runtime.output_dir)
+        try:  # a job of stacked seeds (seeds=[...]) wrote one run directory per seed
+            run_dirs = seed_run_dirs(output_dir, config.seed, list(config.get("seeds", [])))
+        except ConfigError:  # the job failed on its seeds; it is listed as failed
+            run_dirs = [output_dir]
         with (Path(hydra_cfg.sweep.dir) / MANIFEST).open("a") as f:
-            f.write(f"{hydra_cfg.runtime.output_dir}\n")  # one short append: atomic on POSIX
+            f.write("".join(f"{d}\n" for d in run_dirs))  # one short append: atomic on POSIX
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
