@@ -33,6 +33,7 @@ bench: $(STAMP)  ## benchmark tables (see BENCHMARKS.md)
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_losses.py
 	$(PY) benchmarks/bench_stacking.py
+	$(PY) benchmarks/bench_stacked_training.py
 	$(PY) benchmarks/bench_grid.py
 	@if [ -d data/in_dist ]; then $(PY) benchmarks/bench_train.py --dataset data/in_dist; fi
 

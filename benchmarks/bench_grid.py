@@ -8,7 +8,8 @@ and one evaluation on 100 goals. A run then costs ``steps / rate`` plus its peri
 evaluations, and the grid's runs are scheduled longest first on ``n_jobs`` workers (the
 reproduce app's order). It prints a table per algorithm config and the projected wall time,
 and the same with the levers a user can set on this machine (``algo.precision=fp32`` for
-CQL's sampled-action term when this CPU emulates bf16).
+CQL's sampled-action term when this CPU emulates bf16; ``profile.stack_seeds=true``: each
+stackable algorithm's seeds in one job per task, its rate measured stacked, per seed).
 
     .venv/bin/python benchmarks/bench_grid.py [--steps 100] [--cql-steps 5] [--n-jobs 2]
 """
@@ -29,11 +30,13 @@ from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_losses import ACT, OBS, _batch, _rate, _update  # noqa: E402
+from bench_stacked_training import members, step_fn  # noqa: E402
 
 from disa_iql.algorithms import make_algorithm  # noqa: E402
 from disa_iql.evaluate import evaluate_policy  # noqa: E402
 from disa_iql.networks import make_actor  # noqa: E402
 from disa_iql.reproduce.config import register_reproduce_configs  # noqa: E402
+from disa_iql.reproduce.grid import stackable  # noqa: E402
 from disa_iql.runinfo import machine, native_cpu_bf16  # noqa: E402
 from disa_iql.train.app import CONFIG_DIR  # noqa: E402
 
@@ -46,8 +49,13 @@ def _algo_config(algo: str, experiment: str, *overrides: str) -> tuple[dict, dic
     return node["algo"], node["experiment"]
 
 
-def _steps_per_s(algo_cfg: dict, steps: int) -> float:
-    step = _update(make_algorithm(algo_cfg, OBS, ACT), _batch())
+def _steps_per_s(algo_cfg: dict, steps: int, stacked_seeds: int = 0) -> float:
+    """Gradient steps/s of one run (``stacked_seeds``: of a job of that many seeds stacked,
+    each of which advances one step per stacked update)."""
+    if stacked_seeds:
+        step = step_fn(members(algo_cfg, stacked_seeds), stacked=True)
+    else:
+        step = _update(make_algorithm(algo_cfg, OBS, ACT), _batch())
     _rate(step, 2)  # warm-up
     return _rate(step, steps)
 
@@ -81,9 +89,14 @@ def main() -> None:
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         profile = compose("reproduce").profile
     runs_per_algo = len(profile.tasks) * len(profile.seeds)
-    levers = {"": ()}
-    if not native_cpu_bf16():
-        levers["CQL algo.precision=fp32"] = ("algo.precision=fp32",)
+    cql = ("algo.precision=fp32",) if not native_cpu_bf16() else ()
+    # lever -> (CQL overrides, seeds stacked into one job per algo x task where stackable)
+    levers = {"": ((), False)}
+    if cql:
+        levers["CQL algo.precision=fp32"] = (cql, False)
+    levers[" + ".join(["CQL algo.precision=fp32"] * bool(cql) + ["profile.stack_seeds=true"])] = (
+        cql, True)  # fmt: skip
+    seeds = len(profile.seeds)
 
     exp = _algo_config("bc", profile.experiment)[1]
     evals = exp["steps"] // exp["eval_interval"]
@@ -98,16 +111,22 @@ def main() -> None:
     print("| lever | algo config | steps/s (1 thread) | min per run | runs |")
     print("|---|---|---|---|---|")
     walls = {}
-    for lever, overrides in levers.items():
+    for lever, (overrides, stack) in levers.items():
         durations = []
         for name in profile.algos:
             extra = overrides if name.startswith("cql") else ()
+            stacked = seeds if stack and seeds > 1 and stackable(name) else 0
             algo_cfg, _ = _algo_config(name, profile.experiment, *extra)
             steps = args.cql_steps if name.startswith("cql") else args.steps
-            rate = _steps_per_s(algo_cfg, steps)
-            run_s = exp["steps"] / rate + per_run_eval
-            durations += [run_s] * runs_per_algo
-            if lever == "" or extra:
+            rate = _steps_per_s(algo_cfg, steps // max(1, stacked), stacked)
+            if stacked:  # one job per task steps every seed at `rate`, then evaluates each
+                job_s = exp["steps"] / rate + stacked * per_run_eval
+                durations += [job_s] * (runs_per_algo // stacked)
+                run_s = job_s / stacked  # a run's share
+            else:
+                run_s = exp["steps"] / rate + per_run_eval
+                durations += [run_s] * runs_per_algo
+            if lever == "" or extra or stacked:
                 print(f"| {lever or 'as configured'} | {name} | {rate:.1f} | "
                       f"{run_s / 60:.1f} | {runs_per_algo} |")  # fmt: skip
         walls[lever] = (schedule(durations, args.n_jobs), sum(durations))

@@ -239,6 +239,22 @@ def test_algo_overrides_give_that_algo_a_multirun_of_its_own():
     assert all("protocol=authors" in c for c in commands)
 
 
+def test_stack_seeds_gives_each_stackable_job_all_its_seeds():
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        p = compose("reproduce", overrides=["profile=default", "profile.stack_seeds=true"]).profile
+    commands = training_commands(p, "runs", "parallel", 2, tasks=list(p.tasks),
+                                 algos=list(p.algos), penalties=[p.penalty],
+                                 seeds=list(p.seeds))  # fmt: skip
+    swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
+    assert swept == ["algo=iql,bc", "algo=disa_iql", "algo=cql_fast"]  # CQL samples: alone
+    for command in commands[:2]:
+        assert "seed=0" in command and "seeds=[0,1,2]" in command
+    assert "seed=0,1,2" in commands[2] and not any(a.startswith("seeds=") for a in commands[2])
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        fixed = [a for a in commands[1][4:] if not a.startswith(("hydra.", "penalty=", "task="))]
+        assert list(compose("train", overrides=fixed).seeds) == [0, 1, 2]
+
+
 def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
     from disa_iql.reproduce import grid
 

@@ -166,15 +166,15 @@ def test_a_stacked_job_writes_each_seeds_single_seed_run(tiny_dataset, tmp_path)
 
 def test_a_stacked_job_resumes_bit_identically(tiny_dataset, tmp_path):
     args = ("seeds=[0,1]",)
-    full = run(compose_train(tiny_dataset, *args, algo="disa_iql"), tmp_path / "full" / "r_seed0")
-    crashed = compose_train(tiny_dataset, *args, "experiment.fail_at_step=130", algo="disa_iql")
+    full = run(compose_train(tiny_dataset, *args, algo="iql"), tmp_path / "full" / "r_seed0")
+    crashed = compose_train(tiny_dataset, *args, "experiment.fail_at_step=130", algo="iql")
     with pytest.raises(SimulatedFailure):
         run(crashed, tmp_path / "resumed" / "r_seed0")
     for seed in (0, 1):
         ckpt = tmp_path / "resumed" / f"r_seed{seed}" / "checkpoints" / LATEST
         assert load_checkpoint(ckpt)["step"] == 100
     resumed = run(
-        compose_train(tiny_dataset, *args, algo="disa_iql"), tmp_path / "resumed" / "r_seed0"
+        compose_train(tiny_dataset, *args, algo="iql"), tmp_path / "resumed" / "r_seed0"
     )
     assert resumed["resumed_from"] == 100 and resumed["metrics"] == full["metrics"]
     for seed in (0, 1):

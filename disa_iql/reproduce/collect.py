@@ -35,8 +35,9 @@ class Run:
     path: Path
     metrics: dict[str, float]  # final evaluation (500 goals): success_rate, average_return, ...
     curve: list[dict[str, float]]  # periodic evaluations: step, eval_success_rate, ...
-    train_s: float
+    train_s: float  # its share of the last launch's training wall time (s)
     config: dict[str, Any]  # the run's resolved config (``config.json``, today's layout)
+    stacked: bool = False  # trained with other seeds in one job (``seeds=[...]``)
 
 
 @dataclass
@@ -68,10 +69,11 @@ def read_run(path: Path, seed: int) -> Run | None:
     if not results_file.exists():
         return None
     results: dict[str, Any] = json.loads(results_file.read_text())
-    timing = results.get("timing", {})
+    timing, stacked = results.get("timing", {}), results.get("stacked_seeds") or [seed]
     return Run(seed, path, results["metrics"], read_curve(path / "metrics.json"),
-               float(timing.get("train_s_this_launch", 0.0)),
-               upgrade_config(json.loads((path / "config.json").read_text())))  # fmt: skip
+               float(timing.get("train_s_this_launch", 0.0)) / len(stacked),
+               upgrade_config(json.loads((path / "config.json").read_text())),
+               stacked=len(stacked) > 1)  # fmt: skip
 
 
 def collect(sweep_dir: Path, cells: list[Cell], seeds: list[int]) -> dict[Cell, CellRuns]:

@@ -42,6 +42,9 @@ class ProfileConfig:
     # '+profile.algo_overrides.cql_fast=["algo.precision=fp32"]' on a CPU that emulates bf16
     # (README)
     algo_overrides: dict[str, list[str]] = field(default_factory=dict)
+    # train each algorithm's seeds in one job, stacked (`seeds=[...]`; not CQL, which samples
+    # inside its loss): off by default, it is slower on CPUs without bf16 units (BENCHMARKS.md)
+    stack_seeds: bool = False
     ablation_algo: str = "disa_iql"  # a penalised algorithm: what=ablation sweeps its penalty
     ablation_task: str = "ood"
     ablation_penalties: list[str] = field(default_factory=lambda: list(ALL_PENALTIES))

@@ -121,10 +121,12 @@ def training_command(
         return ",".join(str(v) for v in values)
 
     penalty = [] if penalties is None else [f"penalty={sweep(penalties)}"]
+    stacked = profile.get("stack_seeds") and len(seeds) > 1 and all(map(stackable, algos))
+    seed = [f"seed={seeds[0]}", f"seeds=[{sweep(seeds)}]"] if stacked else [f"seed={sweep(seeds)}"]
     return [
         sys.executable, "-m", "disa_iql.train", "-m",
         f"algo={sweep(algos)}", *penalty, f"task={sweep(tasks)}",
-        f"seed={sweep(seeds)}", f"experiment={profile.experiment}",
+        *seed, f"experiment={profile.experiment}",
         f"data_dir={Path(profile.data_dir).resolve()}", f"logger={profile.logger}",
         f"hydra.sweep.dir={sweep_path or sweep_dir(runs_dir, profile)}",
         f"hydra/launcher={launcher}",
@@ -146,14 +148,29 @@ def training_commands(
         return penalties if algorithm_spec(algo_name(algo)).penalised else None
 
     shared = [a for a in algos if a not in own]
+    if profile.get("stack_seeds"):  # the algorithms that cannot be stacked: a multirun apart
+        alone = [a for a in shared if not stackable(a)]
+        shared = [a for a in shared if a not in alone]
+    else:
+        alone = []
     groups = [
         ([a for a in shared if penalties_of(a) is None], None, ()),
         ([a for a in shared if penalties_of(a) is not None], penalties, ()),
     ]
+    groups += [([a], penalties_of(a), ()) for a in alone]
     groups += [([a], penalties_of(a), tuple(own[a])) for a in algos if a in own]
     launch, extra = (profile, runs_dir, launcher, n_jobs), tuple(grid.pop("overrides", ()))
     return [training_command(*launch, algos=group, penalties=p, overrides=extra + o, **grid)
             for group, p, o in groups if group]  # fmt: skip
+
+
+def stackable(config: str) -> bool:
+    """Whether runs of the algo config ``config`` can be seed-stacked (``seeds=[...]``):
+    its loss draws nothing inside (``stackable_seeds``; CQL's does), read from a tiny build."""
+    spec = algorithm_spec(algo_name(config))
+    cfg = OmegaConf.to_container(OmegaConf.structured(spec.config))
+    cfg["hidden_sizes"] = [2]
+    return getattr(spec.build(cfg, 2, 1).loss, "stackable_seeds", True)
 
 
 def algo_name(config: str) -> str:

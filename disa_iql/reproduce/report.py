@@ -212,6 +212,9 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
     p = ctx.profile
     compute = sum(r.train_s for c in cells for r in c.runs) / 60
     timing = f"Training time summed over the runs' last launches: {compute:.1f} min"
+    if stacked := sum(r.stacked for c in cells for r in c.runs):
+        timing += (f" ({stacked} runs trained seed-stacked, `seeds=[...]`: each counts its "
+                   "share of its job's time)")  # fmt: skip
     if ctx.grid_timing is not None:
         t = ctx.grid_timing
         timing += (f"; wall time of the last training step (`{t['command']}`, finished "

@@ -159,8 +159,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     with ExitStack() as locks:
         for _, seed_dir in runs:
             locks.enter_context(RunLock(seed_dir))  # one writer per run directory
-        results = _train(runs, dataset_root, device, stacked=seeds or None)
-    return results[runs.index(next(r for r in runs if r[0].seed == cfg.seed))]
+        results = _train(runs, dataset_root, device)
+    return results[seeds.index(cfg.seed) if seeds else 0]
 
 
 def _finished_or_state(
@@ -182,11 +182,11 @@ def _finished_or_state(
 
 
 def _train(
-    runs: list[tuple[DictConfig, Path]], dataset_root: Path, device: torch.device,
-    stacked: list[int] | None,
-) -> list[dict[str, Any]]:  # fmt: skip
+    runs: list[tuple[DictConfig, Path]], dataset_root: Path, device: torch.device
+) -> list[dict[str, Any]]:
     """:func:`run` once the run directories are locked: each run resumed or started (or kept
-    when finished), trained (stacked when there are several), evaluated; results in order."""
+    when finished), the unfinished ones trained (stacked when there are several) and
+    evaluated; results in the order of ``runs``."""
     results: list[dict[str, Any] | None] = []
     todo: list[tuple[int, DictConfig, Path, dict[str, Any], dict[str, Any] | None]] = []
     for index, (cfg, run_dir) in enumerate(runs):
@@ -207,7 +207,7 @@ def _train(
     ds = open_dataset(dataset_root)
     seed_runs = [SeedRun.build(cfg, run_dir, config, ds, device, state)
                  for _, cfg, run_dir, config, state in todo]  # fmt: skip
-    algo = seed_runs[0].algo
+    algo, stacked = seed_runs[0].algo, [r.cfg.seed for r in seed_runs]
     if len(seed_runs) > 1:
         algo = StackedAlgorithm.of([r.algo for r in seed_runs])
         buffers = [r.buffer for r in seed_runs]
@@ -229,7 +229,9 @@ def _train(
             seed_run.close_loggers()
     for (index, *_), seed_run, (result, eval_s) in zip(todo, seed_runs, finals, strict=True):
         timing = {"train_s_this_launch": train_s, "final_eval_s": eval_s}
-        results[index] = seed_run.write_results(result, timing, stacked)
+        results[index] = seed_run.write_results(
+            result, timing, stacked if len(stacked) > 1 else None
+        )
     return results
 
 
