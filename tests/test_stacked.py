@@ -173,9 +173,7 @@ def test_a_stacked_job_resumes_bit_identically(tiny_dataset, tmp_path):
     for seed in (0, 1):
         ckpt = tmp_path / "resumed" / f"r_seed{seed}" / "checkpoints" / LATEST
         assert load_checkpoint(ckpt)["step"] == 100
-    resumed = run(
-        compose_train(tiny_dataset, *args, algo="iql"), tmp_path / "resumed" / "r_seed0"
-    )
+    resumed = run(compose_train(tiny_dataset, *args, algo="iql"), tmp_path / "resumed" / "r_seed0")
     assert resumed["resumed_from"] == 100 and resumed["metrics"] == full["metrics"]
     for seed in (0, 1):
         assert _rows(tmp_path / "resumed" / f"r_seed{seed}") == _rows(
