@@ -108,8 +108,9 @@ def main() -> None:
           f"{args.n_jobs} jobs at a time. Evaluation per run: {per_run_eval:.0f} s "
           f"({evals} x {exp['eval_goals']} goals + {exp['final_eval_goals']}, measured "
           f"{eval_s:.1f} s per 100 goals).\n")  # fmt: skip
-    print("| lever | algo config | steps/s (1 thread) | min per run | runs |")
-    print("|---|---|---|---|---|")
+    print("| lever | algo config | seeds per job | steps/s of each run (1 thread per job) | "
+          "min per run (share of its job) | runs |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
     walls = {}
     for lever, (overrides, stack) in levers.items():
         durations = []
@@ -127,7 +128,7 @@ def main() -> None:
                 run_s = exp["steps"] / rate + per_run_eval
                 durations += [run_s] * runs_per_algo
             if lever == "" or extra or stacked:
-                print(f"| {lever or 'as configured'} | {name} | {rate:.1f} | "
+                print(f"| {lever or 'as configured'} | {name} | {stacked or 1} | {rate:.1f} | "
                       f"{run_s / 60:.1f} | {runs_per_algo} |")  # fmt: skip
         walls[lever] = (schedule(durations, args.n_jobs), sum(durations))
     print("\n| lever | projected wall (min) | core-minutes | ratio to as configured |")

@@ -111,7 +111,8 @@ def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):
 @pytest.mark.parametrize("profile", ["smoke", "demo", "default", "paper"])
 def test_profiles_compose_into_one_training_multirun(profile):
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("reproduce", overrides=[f"profile={profile}"])
+        # unstacked (profile.stack_seeds=false): one multirun per penalty group
+        cfg = compose("reproduce", overrides=[f"profile={profile}", "profile.stack_seeds=false"])
         with pytest.raises(ConfigCompositionException, match="profile.seedz"):
             compose("reproduce", overrides=[f"profile={profile}", "profile.seedz=[0]"])
     p = cfg.profile
@@ -185,7 +186,12 @@ def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
     )
     runs_csv = (results / "runs.csv").read_text().splitlines()
     assert len(runs_csv) == 1 + 16 and "right_success_rate" in runs_csv[0]
-    assert "algo=cql_fast,iql,bc" in output and "algo=disa_iql penalty=count" in output
+    # stacked seeds (profile.stack_seeds): CQL, which samples inside its loss, runs apart
+    assert "algo=iql,bc task=in_dist,ood seed=0 'seeds=[0,1]'" in output
+    assert (
+        "algo=disa_iql penalty=count" in output
+        and "algo=cql_fast task=in_dist,ood seed=0,1" in output
+    )
 
     again = _reproduce(tmp_path)  # datasets and all 16 runs are reused, not recomputed
     assert again.count("present (40 episodes), reused") == 2
@@ -241,7 +247,8 @@ def test_algo_overrides_give_that_algo_a_multirun_of_its_own():
 
 def test_stack_seeds_gives_each_stackable_job_all_its_seeds():
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        p = compose("reproduce", overrides=["profile=default", "profile.stack_seeds=true"]).profile
+        p = compose("reproduce", overrides=["profile=default"]).profile
+    assert p.stack_seeds  # the default profile's choice (BENCHMARKS.md)
     commands = training_commands(p, "runs", "parallel", 2, tasks=list(p.tasks),
                                  algos=list(p.algos), penalties=[p.penalty],
                                  seeds=list(p.seeds))  # fmt: skip

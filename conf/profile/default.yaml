@@ -10,6 +10,7 @@ experiment: laptop
 episodes: 10000
 data_dir: data/default
 seeds: [0, 1, 2]
+stack_seeds: true   # each stackable algorithm's seeds in one job: 1.05-1.3x here in fp32 (BENCHMARKS.md)
 algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
 ablation_seeds: [0, 1, 2]
 ablation_scales: [0.03, 0.1, 0.3, 1, 3]   # the penalty-scale study of `make ablate-penalties`

@@ -8,6 +8,7 @@ experiment: smoke
 episodes: 40
 data_dir: data/smoke
 seeds: [0, 1]
+stack_seeds: true   # as the default profile (and so the tests run the stacked grid end to end)
 algos: [cql_fast, disa_iql, iql, bc]
 results_dir: results/smoke
 logger: csv

@@ -43,7 +43,7 @@ class ProfileConfig:
     # (README)
     algo_overrides: dict[str, list[str]] = field(default_factory=dict)
     # train each algorithm's seeds in one job, stacked (`seeds=[...]`; not CQL, which samples
-    # inside its loss): off by default, it is slower on CPUs without bf16 units (BENCHMARKS.md)
+    # inside its loss); whether it pays depends on the machine: `make bench` (BENCHMARKS.md)
     stack_seeds: bool = False
     ablation_algo: str = "disa_iql"  # a penalised algorithm: what=ablation sweeps its penalty
     ablation_task: str = "ood"
