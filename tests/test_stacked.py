@@ -119,7 +119,7 @@ def test_stacked_seeds_keep_independent_initialisations():
 
 
 def test_cql_which_samples_inside_its_loss_is_refused():
-    with pytest.raises(ValueError, match="draws random numbers inside the loss.*one per job"):
+    with pytest.raises(ValueError, match="cql is not stackable.*one per job"):
         StackedAlgorithm.of(_members("cql"))
 
 
@@ -200,7 +200,7 @@ def test_a_stacked_seed_resumes_alone_and_mixed_steps_are_refused(tiny_dataset, 
     [
         (("seeds=[1,2]",), "seed=0 must be one of them: add seed=1"),
         (("seeds=[0,0]",), "repeats a seed"),
-        (("seeds=[0,1]", "algo.num_random=4"), "draws random numbers inside the loss"),
+        (("seeds=[0,1]", "algo.num_random=4"), "cql is not stackable"),
     ],
 )
 def test_bad_stacked_seeds_are_refused(tiny_dataset, tmp_path, overrides, message):

@@ -105,6 +105,9 @@ class Algorithm:
     #: term from a fresh pass on the networks the previous steps updated (the authors' IQL
     #: family: Q, then V, then the actor)
     sequential_terms: tuple[str, ...] = ()
+    #: the loss draws no random numbers (a batch fixes its value), so several seeds can be
+    #: trained as one vmapped ensemble (:mod:`disa_iql.algorithms.stacked`); CQL samples
+    stackable: bool = False
 
     def _forward(self, batch: TensorDictBase) -> TensorDictBase:
         if self.matmul_dtype is None:

@@ -28,7 +28,7 @@ def build_bc(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
     nets = NetworkConfig.of_algo(cfg)
     actor = make_actor(obs_dim, act_dim, nets)
     loss = BCLoss(actor, loss_function=None if nets.head in PROBABILISTIC_HEADS else "l2")
-    return Algorithm("bc", loss, adam(loss, cfg, "actor"), actor)
+    return Algorithm("bc", loss, adam(loss, cfg, "actor"), actor, stackable=True)
 
 
 SPEC = register_algorithm(BCConfig, build_bc, label="BC", color="tab:blue")

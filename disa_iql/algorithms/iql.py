@@ -78,7 +78,7 @@ def build_iql_loss(
     order = getattr(cfg["update_order"], "name", cfg["update_order"])
     terms = ("loss_qvalue", "loss_value", "loss_actor") if order == "sequential" else ()
     return Algorithm(cfg["name"], loss, optimizer, actor, (SoftUpdate(loss, tau=cfg["tau"]),),
-                     sequential_terms=terms)  # fmt: skip
+                     sequential_terms=terms, stackable=True)  # fmt: skip
 
 
 def build_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:

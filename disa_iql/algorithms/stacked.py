@@ -15,10 +15,10 @@ is the S single-seed states side by side (:class:`MemberOptimizer` reads and wri
 slice). The losses' other buffers (DiSA-IQL's ``schedule_step``, gamma) are the same for
 every seed and stay the first member's.
 
-BC, IQL and DiSA-IQL draw nothing inside the loss, so their stacked seeds follow their
-single-seed runs to float tolerance (``tests/test_stacked.py``). A loss that samples inside
-(CQL's sampled actions; ``stackable_seeds = False``) is refused: ``torch.distributions``
-cannot draw per seed under ``vmap``.
+Only algorithms built with ``stackable=True`` are stacked: BC, IQL and DiSA-IQL draw nothing
+inside the loss, so their stacked seeds follow their single-seed runs to float tolerance
+(``tests/test_stacked.py``). A loss that samples inside (CQL's sampled actions, TD3+BC's
+target noise) cannot: ``torch.distributions`` cannot draw per seed under ``vmap``.
 """
 
 from __future__ import annotations
@@ -83,10 +83,11 @@ class StackedAlgorithm(Algorithm):
         kinds = {(type(m.loss), m.sequential_terms, m.logged_only) for m in members}
         if len(kinds) != 1:
             raise ValueError("stacked seeds must be runs of one algorithm config")
-        if not getattr(first.loss, "stackable_seeds", True):
-            raise ValueError(f"{first.name}'s loss draws random numbers inside the loss, which "
-                             "cannot be drawn per seed under vmap: train its seeds one per job "
-                             "(seed=0,1,2 in a multirun) instead of stacked")  # fmt: skip
+        if not first.stackable:
+            raise ValueError(f"{first.name} is not stackable (Algorithm.stackable: its loss may "
+                             "draw random numbers, which vmap cannot draw per seed): train its "
+                             "seeds one per job (seed=0,1,2 in a multirun) instead of "
+                             "seeds=[...]")  # fmt: skip
         keys = stacked_keys(first.loss)
         leaves = [TensorDict.from_module(m.loss).select(*keys) for m in members]
         params = torch.stack([td.detach() for td in leaves]).contiguous()

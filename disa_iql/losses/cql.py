@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -76,10 +75,6 @@ class FusedCQLLoss(CQLLoss):
         **kwargs: CQLLoss arguments (``max_q_backup``, ``with_lagrange`` and
             ``lagrange_thresh`` as above).
     """
-
-    #: seeds cannot be stacked (:mod:`disa_iql.algorithms.stacked`): the sampled actions are
-    #: drawn inside the loss, which ``torch.func.vmap`` cannot draw per seed
-    stackable_seeds: ClassVar[bool] = False
 
     def __init__(self, actor_network, qvalue_network, *, precision: str = "bf16", **kwargs):
         if precision not in PRECISIONS:

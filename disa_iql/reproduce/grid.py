@@ -148,7 +148,7 @@ def training_commands(
         return penalties if algorithm_spec(algo_name(algo)).penalised else None
 
     shared = [a for a in algos if a not in own]
-    if profile.get("stack_seeds"):  # the algorithms that cannot be stacked: a multirun apart
+    if profile.get("stack_seeds") and len(grid["seeds"]) > 1:  # unstackable: a multirun apart
         alone = [a for a in shared if not stackable(a)]
         shared = [a for a in shared if a not in alone]
     else:
@@ -166,11 +166,11 @@ def training_commands(
 
 def stackable(config: str) -> bool:
     """Whether runs of the algo config ``config`` can be seed-stacked (``seeds=[...]``):
-    its loss draws nothing inside (``stackable_seeds``; CQL's does), read from a tiny build."""
+    ``Algorithm.stackable`` of a tiny build (BC, IQL, DiSA-IQL; not CQL, which samples)."""
     spec = algorithm_spec(algo_name(config))
     cfg = OmegaConf.to_container(OmegaConf.structured(spec.config))
     cfg["hidden_sizes"] = [2]
-    return getattr(spec.build(cfg, 2, 1).loss, "stackable_seeds", True)
+    return spec.build(cfg, 2, 1).stackable
 
 
 def algo_name(config: str) -> str:
