@@ -217,3 +217,12 @@ def test_a_stacked_multirun_lists_every_seed_in_its_summary(tiny_dataset, tmp_pa
     with (sweep / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert sorted((r["seed"], r["status"]) for r in rows) == [("0", "ok"), ("1", "ok")], output
+
+
+def test_a_loss_marked_stackable_that_samples_is_named():
+    members = _members("iql")
+    for member in members:
+        member.loss.forward = lambda td, loss=member.loss: {"loss_x": torch.rand(())}
+    stacked = StackedAlgorithm.of(members)
+    with pytest.raises(TypeError, match="iql's loss draws random numbers.*stackable=False"):
+        stacked.update(torch.stack(_batches(0)))

@@ -121,8 +121,15 @@ class StackedAlgorithm(Algorithm):
             with params.to_module(loss):
                 return Algorithm._forward(self, seed_batch)
 
-        with finite_checked():
-            return torch.func.vmap(one_seed)(self.params, batch)
+        try:
+            with finite_checked():
+                return torch.func.vmap(one_seed)(self.params, batch)
+        except RuntimeError as error:
+            if "randomness" not in str(error):
+                raise
+            raise TypeError(f"{self.name}'s loss draws random numbers, so it cannot be stacked: "
+                            "build it with Algorithm(..., stackable=False) and train its seeds "
+                            "one per job") from error  # fmt: skip
 
     def _step(self, loss: Tensor) -> None:
         """One optimiser step on the sum over seeds (each seed's gradient is its own)."""
