@@ -16,7 +16,7 @@ from disa_iql.algorithms import ALGORITHMS, Algorithm, make_algorithm
 from disa_iql.algorithms.stacked import StackedAlgorithm
 from disa_iql.train.app import run
 from disa_iql.train.checkpoint import LATEST, _to_cpu, load_checkpoint
-from disa_iql.train.config import ConfigError
+from disa_iql.train.config import ConfigError, seed_run_dirs
 from disa_iql.train.loop import SimulatedFailure
 
 SEEDS = (3, 5, 8)
@@ -209,6 +209,15 @@ def test_bad_stacked_seeds_are_refused(tiny_dataset, tmp_path, overrides, messag
         run(compose_train(tiny_dataset, *overrides, algo=algo), tmp_path / f"{algo}_seed0")
 
 
+def test_each_seed_of_a_job_has_the_run_directory_of_its_single_seed_run(tmp_path):
+    job = tmp_path / "ood" / "disa_iql_count_seed0"
+    assert seed_run_dirs(job, 0, []) == [job]
+    assert seed_run_dirs(job, 0, [0, 3]) == [job, tmp_path / "ood" / "disa_iql_count_seed3"]
+    with pytest.raises(ConfigError, match="must end in _seed<seed>"):
+        seed_run_dirs(tmp_path / "my_run", 0, [0, 1])
+
+
+@pytest.mark.slow  # the CLI: the summary callback lists every seed (seed_run_dirs above)
 def test_a_stacked_multirun_lists_every_seed_in_its_summary(tiny_dataset, tmp_path):
     sweep = tmp_path / "sweep"
     args = ["-m", *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
