@@ -20,6 +20,7 @@ from disa_iql.reproduce.collect import Cell, CellRuns, Run
 from disa_iql.reproduce.penalty_scale import (
     PointRuns,
     ScalePoint,
+    penalty_course,
     reading,
     scale_points,
     scale_table,
@@ -109,3 +110,20 @@ def test_partial_points_show_their_seeds_and_stay_out_of_the_reading():
     assert (
         line.startswith("`count`: best mean at scale 0.1, +5.0 [") and "above IQL at 0.1," in line
     )
+
+
+def test_the_penalty_course_is_the_median_first_and_peak_logged_penalty(tmp_path):
+    runs = []
+    for k, values in enumerate([[0.01, 2.0, 0.5], [0.03, 4.0, 0.0], [0.02, 9.0, 1.0]]):
+        run_dir = tmp_path / f"seed{k}"
+        run_dir.mkdir()
+        rows = [{"step": 100 * (i + 1), "penalty": v, "loss_actor": 1.0} for i, v in
+                enumerate(values)] + [{"step": 400, "eval_success_rate": 0.5}]  # fmt: skip
+        (run_dir / "metrics.json").write_text(json.dumps(rows))
+        runs.append(Run(k, run_dir, {"success_rate": 0.9, "right_success_rate": 0.8}, [], 0, {}))
+    cell = CellRuns(Cell("ood", "disa_iql", "kl"), runs)
+    assert penalty_course(cell) == "0.02 -> 4"
+    assert penalty_course(_runs([0.9])) == "-"  # no metrics.json: nothing logged
+    table = scale_table([PointRuns(ScalePoint("kl", 0.1, 2.5), cell)], _runs([0.9]), "IQL", 100)
+    assert table[0].endswith("| P: first log -> peak (median) |")
+    assert table[3].endswith("| 0.02 -> 4 |") and table[2].endswith("| - |")

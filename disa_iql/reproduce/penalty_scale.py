@@ -117,17 +117,33 @@ def _estimate(runs: CellRuns, key: str, samples: int) -> Estimate | None:
 METRICS = (("success (%)", "success_rate"), ("unseen half (%)", "right_success_rate"))
 
 
+def penalty_course(runs: CellRuns) -> str:
+    """``"<first> -> <peak>"``: the logged batch-mean penalty P (alpha_t times the penalty,
+    the ``penalty`` column of each run's ``metrics.json``) at its first log and at its peak
+    over training, each the median over the runs; ``"-"`` where none is logged."""
+    firsts, peaks = [], []
+    for run in runs.runs:
+        path = run.path / "metrics.json"
+        rows = json.loads(path.read_text()) if path.exists() else []
+        if values := [row["penalty"] for row in rows if "penalty" in row]:
+            firsts.append(values[0])
+            peaks.append(max(values))
+    return f"{np.median(firsts):.3g} -> {np.median(peaks):.3g}" if firsts else "-"
+
+
 def scale_table(found: list[PointRuns], reference: CellRuns, ref_label: str,
                 samples: int) -> list[str]:  # fmt: skip
     """Markdown: kind, nominal scale, alpha_0, seeds finished, success and unseen-half
-    success (95% CI)."""
-    head = ["penalty", "nominal scale", "alpha_0", "seeds", *(m[0] for m in METRICS)]
-    lines = ["| " + " | ".join(head) + " |", "|---|---:|---:|---:" + "|---:" * len(METRICS) + "|"]
+    success (95% CI), and the course of the batch-mean penalty (:func:`penalty_course`)."""
+    head = ["penalty", "nominal scale", "alpha_0", "seeds", *(m[0] for m in METRICS),
+            "P: first log -> peak (median)"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |",
+             "|---|---:|---:|---:" + "|---:" * len(METRICS) + "|---:|"]  # fmt: skip
 
     def row(runs: CellRuns) -> str:
         seeds = f"{len(runs.runs)} of {len(runs.runs) + len(runs.missing)}"
         cells = [format_estimate(_estimate(runs, key, samples), 1) for _, key in METRICS]
-        return " | ".join([seeds, *cells])
+        return " | ".join([seeds, *cells, penalty_course(runs)])
 
     lines.append(f"| {ref_label} (reference) | - | - | {row(reference)} |")
     for pr in found:
@@ -220,7 +236,9 @@ def section(out: Path, found: list[PointRuns], reference: CellRuns, ref_label: s
         f"`python -m disa_iql.train.calibrate`, {calibration['wall_s']:.0f} s on "
         f"{calibration['machine']}, code `{calibration['code_version']}`): {cal}. The "
         "divergence kinds are in value units of the freshly initialised V: as V grows in "
-        "training, their penalty grows relative to the count penalty's.", "",
+        "training, their penalty grows relative to the count penalty's. The last column "
+        "shows it: the logged batch-mean P = alpha_t x penalty at the first log (step "
+        "`experiment.log_interval`) and at its peak over training.", "",
         *scale_table(found, reference, ref_label, samples), "", "Reading:", "",
         *(f"- {x}" for x in reading(found, reference, ref_label, samples)), "",
         f"![penalty scale]({figure.relative_to(out)})", "",
