@@ -83,8 +83,8 @@ def replace_atomically(path: Path, write: Callable[[Path], object]) -> Path:
 
 def native_cpu_bf16() -> bool:
     """Whether this CPU has bf16 matmul instructions (AMX tiles or AVX512-BF16). Without
-    them oneDNN emulates bf16 and a bf16 matmul is an order of magnitude slower than fp32
-    (BENCHMARKS.md: 14x on an AVX2 AMD EPYC)."""
+    them PyTorch's bf16 GEMM is a fallback an order of magnitude slower than fp32
+    (BENCHMARKS.md: 14x on an AVX2 AMD EPYC), and training uses :mod:`disa_iql.precision`."""
     return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
 
 

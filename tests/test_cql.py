@@ -240,7 +240,7 @@ def test_bf16_on_a_cpu_that_emulates_it_is_warned(monkeypatch, capsys):
     algo, cpu = make_algorithm(cfg, 11, ACT), torch.device("cpu")
     monkeypatch.setattr(app, "native_cpu_bf16", lambda: False)
     app.warn_emulated_bf16(algo, cpu)
-    assert "emulated" in (out := capsys.readouterr().out) and "algo.precision=fp32" in out
+    assert "fp32 kernels" in (out := capsys.readouterr().out) and "algo.precision=fp32" in out
     algo.matmul_dtype = torch.bfloat16
     app.warn_emulated_bf16(algo, cpu)
     assert "set experiment.precision=fp32 algo.precision=fp32" in capsys.readouterr().out

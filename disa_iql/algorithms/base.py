@@ -19,6 +19,7 @@ network, so this equals one optimiser per network.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -33,6 +34,7 @@ from torchrl.objectives import LossModule
 
 from disa_iql.errors import ConfigError
 from disa_iql.penalties.registry import PENALTY_PACKAGE
+from disa_iql.precision import bf16_gemms, emulates_bf16
 from disa_iql.validation import AT_LEAST_ONE, HALF_OPEN_UNIT, POSITIVE, Bound
 
 
@@ -108,6 +110,23 @@ class Algorithm:
     #: the loss draws no random numbers (a batch fixes its value), so several seeds can be
     #: trained as one vmapped ensemble (:mod:`disa_iql.algorithms.stacked`); CQL samples
     stackable: bool = False
+    #: run bf16 GEMMs on the fp32 kernels (:mod:`disa_iql.precision`, the same arithmetic);
+    #: None: where the CPU has no bf16 instructions and the native GEMM is a slow fallback
+    emulate_bf16: bool | None = None
+
+    @property
+    def asks_bf16(self) -> bool:
+        """Whether its update has bf16 matmuls: ``matmul_dtype``, or CQL's ``precision``."""
+        return self.matmul_dtype == torch.bfloat16 or getattr(self.loss, "precision", "") == "bf16"
+
+    @functools.cached_property
+    def emulating_bf16(self) -> bool:
+        """Whether :meth:`update` runs under :class:`~disa_iql.precision.EmulatedBF16Gemms`:
+        it :attr:`asks_bf16` and ``emulate_bf16`` (None: where
+        :func:`~disa_iql.precision.emulates_bf16` of its device)."""
+        if not self.asks_bf16 or self.emulate_bf16 is False:
+            return False
+        return self.emulate_bf16 or emulates_bf16(next(self.loss.parameters()).device)
 
     def _forward(self, batch: TensorDictBase) -> TensorDictBase:
         if self.matmul_dtype is None:
@@ -125,6 +144,13 @@ class Algorithm:
         """One gradient step on the sum of the ``loss_*`` terms (or one per term of
         ``sequential_terms``), then every schedule's step; returns the loss terms detached
         (with ``sequential_terms``, each term as its own step saw it)."""
+        with bf16_gemms(self.emulating_bf16):
+            out = self._update(batch)
+        for schedule in self.schedules:
+            schedule.step()
+        return out.detach()
+
+    def _update(self, batch: TensorDictBase) -> TensorDictBase:
         if self.sequential_terms:
             terms = {}
             for key in self.sequential_terms:
@@ -136,9 +162,7 @@ class Algorithm:
             out = self._forward(batch)
             self._step(sum(value for key, value in out.items()
                            if key.startswith("loss_") and key not in self.logged_only))  # fmt: skip
-        for schedule in self.schedules:
-            schedule.step()
-        return out.detach()
+        return out
 
 
 Builder = Callable[[Mapping[str, Any], int, int], Algorithm]

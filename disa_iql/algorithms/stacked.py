@@ -104,6 +104,7 @@ class StackedAlgorithm(Algorithm):
             schedules=tuple(s for m in members for s in m.schedules),
             logged_only=first.logged_only,
             matmul_dtype=first.matmul_dtype,
+            emulate_bf16=first.emulate_bf16,
             sequential_terms=first.sequential_terms,
             members=tuple(members),
             params=params,

@@ -74,7 +74,8 @@ def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
     ) if on]  # fmt: skip
     if device.type == "cpu" and asked and not native_cpu_bf16():
         print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
-              "AMX or AVX512-BF16): its bf16 matmuls are emulated, about 14x slower than fp32 "
+              "AMX or AVX512-BF16): its bf16 GEMMs run on the fp32 kernels (the same "
+              "arithmetic, disa_iql/precision.py), so bf16 is slower here than fp32, 1.1-2x "
               f"(BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a different "
               "run config)")  # fmt: skip
 
@@ -231,6 +232,8 @@ class SeedRun:
             "device": str(self.device),
             "code_version": code_version(),
         }
+        if self.algo.asks_bf16:
+            results["bf16_gemms"] = "fp32 kernels" if self.algo.emulating_bf16 else "native"
         if stacked:
             results["stacked_seeds"] = stacked  # trained in one job with these seeds
         write_json(self.run_dir / "results.json", results)
