@@ -5,7 +5,9 @@ backward, optimiser step and target update, as in training. Every entry is timed
 times, round-robin over all entries (so a change of machine load hits all of them), and its best
 round is reported. Prints a markdown table and the load average before and after, then
 ``experiment.precision=bf16`` (every network matmul in bf16, ``Algorithm.matmul_dtype``)
-against fp32 for BC, CQL, IQL and DiSA-IQL (count), measured in the same rounds.
+against fp32 for BC, CQL, IQL and DiSA-IQL (count), measured in the same rounds; on a CPU
+without bf16 units, whose bf16 GEMMs run on the fp32 kernels (:mod:`disa_iql.precision`),
+also PyTorch's own bf16 GEMM (not for CQL: too slow).
 
     .venv/bin/python benchmarks/bench_losses.py [--steps 200] [--warmup 20] [--cql-steps 10]
         [--repeats 3]
@@ -31,6 +33,7 @@ from plain_iql import PlainIQL  # noqa: E402
 from disa_iql.algorithms import ALGORITHMS, Algorithm, make_algorithm  # noqa: E402
 from disa_iql.losses import FusedIQLLoss  # noqa: E402
 from disa_iql.penalties import PENALTY_REGISTRY  # noqa: E402
+from disa_iql.precision import emulates_bf16  # noqa: E402
 
 OBS, ACT, BATCH = 11, 5, 256
 
@@ -132,10 +135,18 @@ def main() -> None:
              ("CQL (FusedCQLLoss, 3 x 50 actions, bf16)", "cql", None, {"precision": "bf16"}),
              ("IQL (FusedIQLLoss)", "iql", None, {}),
              ("DiSA-IQL, penalty=count", "disa_iql", "count", {})]  # fmt: skip
+    #: on a CPU without bf16 units, bf16 GEMMs run on the fp32 kernels (disa_iql.precision);
+    #: PyTorch's own bf16 GEMM, about 10x slower there, is timed beside them (CQL left out)
+    fallback = emulates_bf16("cpu")
     for label, name, penalty, overrides in twins:
         algo = _algorithm(name, penalty, torch.bfloat16, **overrides)
         steps = args.cql_steps if name == "cql" else args.steps
         entries.append((f"{label}, all matmuls bf16", _update(algo, batch), steps))
+        if fallback and name != "cql":
+            slow = _algorithm(name, penalty, torch.bfloat16, **overrides)
+            slow.emulate_bf16 = False
+            entries.append((f"{label}, bf16 on PyTorch's GEMM", _update(slow, batch),
+                            max(2, steps // 10)))  # fmt: skip
 
     best: dict[str, float] = {}
     for _ in range(args.repeats):
@@ -152,12 +163,22 @@ def main() -> None:
     print("|---|---:|---:|---:|")
     for label, rate in best.items():
         print(f"| {label} | {rate:.1f} | {rate / base:.2f} | {rate / ours:.2f} |")
-    print("\nexperiment.precision=bf16 (all network matmuls) against fp32, same rounds:\n")
-    print("| algorithm | fp32 steps/s | bf16 steps/s | bf16 / fp32 |")
-    print("|---|---:|---:|---:|")
+    gemm = "on the fp32 kernels" if fallback else "native"
+    print(f"\nexperiment.precision=bf16 (all network matmuls; bf16 GEMMs {gemm}) against fp32,")
+    print("same rounds" + (" (and PyTorch's bf16 GEMM on this CPU without bf16 units):\n"
+                           if fallback else ":\n"))  # fmt: skip
+    print(
+        "| algorithm | fp32 steps/s | bf16 steps/s | bf16 / fp32 |"
+        + (" PyTorch bf16 GEMM steps/s | its / fp32 |" if fallback else "")
+    )
+    print("|---|---:|---:|---:|" + ("---:|---:|" if fallback else ""))
     for label, *_ in twins:
         fp32, bf16 = best[label], best[f"{label}, all matmuls bf16"]
-        print(f"| {label} | {fp32:.1f} | {bf16:.1f} | {bf16 / fp32:.2f} |")
+        row = f"| {label} | {fp32:.1f} | {bf16:.1f} | {bf16 / fp32:.2f} |"
+        if fallback:
+            slow = best.get(f"{label}, bf16 on PyTorch's GEMM")
+            row += f" {slow:.1f} | {slow / fp32:.2f} |" if slow else " - | - |"
+        print(row)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from bench_losses import ACT, OBS, _batch  # noqa: E402
 
 from disa_iql.algorithms import ALGORITHMS, Algorithm, make_algorithm  # noqa: E402
 from disa_iql.algorithms.stacked import StackedAlgorithm  # noqa: E402
+from disa_iql.precision import emulates_bf16  # noqa: E402
 from disa_iql.runinfo import machine  # noqa: E402
 
 CONFIGS = {
@@ -81,9 +82,10 @@ def main() -> None:
                                               stacked)
              for name, dtype, stacked in entries}  # fmt: skip
     best = dict.fromkeys(entries, 0.0)
+    emulated = emulates_bf16("cpu")  # bf16 GEMMs on the fp32 kernels (disa_iql.precision)
     for _ in range(args.repeats):
         for entry in entries:
-            n = args.steps if entry[1] is None else max(2, args.steps // 10)
+            n = args.steps if entry[1] is None or emulated else max(2, args.steps // 10)
             steps[entry]()  # warm-up
             start = time.perf_counter()
             for _ in range(n):
@@ -95,7 +97,8 @@ def main() -> None:
     for name, dtype, stacked in entries:
         rate, base = best[(name, dtype, stacked)], best[(name, None, False)]
         how = f"{args.seeds} stacked" if stacked else f"{args.seeds} x 1 (one per run)"
-        precision = "fp32" if dtype is None else "bf16"
+        precision = "bf16 (GEMMs on fp32 kernels)" if emulated else "bf16"
+        precision = "fp32" if dtype is None else precision
         print(f"| {name} | {precision} | {how} | {rate:.1f} | {rate / base:.2f}x |")
 
 
