@@ -1,18 +1,24 @@
 """bf16 against fp32 on results: success of finished runs trained with
 ``experiment.precision=bf16`` beside the same grid in fp32, mean and 95 % bootstrap CI over
-seeds, and the bf16 - fp32 difference with its CI. Also the measured training rates.
+seeds, and the bf16 - fp32 difference with its CI. Also the measured training rates and how
+the bf16 runs' GEMMs ran (``bf16_gemms`` of their ``results.json``).
 
     .venv/bin/python benchmarks/compare_precision.py --fp32 multirun/train/laptop \
-        --bf16 multirun/train/laptop/baselines/precision-bf16 [--seeds 0,1,2]
+        --bf16 multirun/train/laptop/baselines/precision-bf16 [--seeds 0,1,2] \
+        [--out results/PRECISION.md]
 
-Prints a markdown table (and writes it with ``--out FILE``). A row whose difference CI
-excludes 0 says bf16 changes the result; bf16 may become a default only where every CI
-includes 0 (issue 14).
+Prints a markdown report (and writes it with ``--out FILE``, embedding the hand-written
+``PRECISION_NOTES.md`` beside it). A row whose difference CI excludes 0 says bf16 changes the
+result; bf16 may become a default only where every CI includes 0 (issue 14).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections import Counter
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +26,7 @@ import numpy as np
 from disa_iql.algorithms import algo_label
 from disa_iql.reproduce.collect import Cell, collect
 from disa_iql.reproduce.stats import bootstrap_ci, bootstrap_diff
+from disa_iql.runinfo import code_version, machine
 
 CELLS = [(task, algo) for task in ("in_dist", "ood") for algo in ("bc", "iql", "disa_iql")]
 METRICS = (("success_rate", "success"), ("right_success_rate", "unseen half"))
@@ -58,6 +65,56 @@ def table(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "coun
     return "\n".join(lines)
 
 
+def reading(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "count") -> list[str]:
+    """Generated: per cell and metric whether the bf16 - fp32 CI excludes 0, and the verdict."""
+    lines, changed, compared = [], [], 0
+    for task, algo in CELLS:
+        cell = Cell(task, algo, penalty)
+        a, b = collect(fp32_dir, [cell], seeds)[cell], collect(bf16_dir, [cell], seeds)[cell]
+        if not a.runs or not b.runs:
+            lines.append(f"- {task} {algo_label(algo)}: not compared (fp32 {len(a.runs)}, "
+                         f"bf16 {len(b.runs)} finished runs)")  # fmt: skip
+            continue
+        for key, name in METRICS:
+            if key in a.runs[0].metrics and key in b.runs[0].metrics:
+                compared += 1
+                diff = bootstrap_diff(100 * b.values(key), 100 * a.values(key))
+                if diff.low > 0 or diff.high < 0:
+                    changed.append(f"{task} {algo_label(algo)} {name} ({diff.mean:+.1f})")
+    if changed:
+        lines.append(f"- **bf16 changes the result** (CI of bf16 - fp32 excludes 0): "
+                     f"{'; '.join(changed)}. bf16 does not become a default there.")  # fmt: skip
+    elif compared:
+        lines.append(f"- In all {compared} compared metrics the CI of bf16 - fp32 includes 0: "
+                     "no change of the result by bf16 is resolved.")  # fmt: skip
+    return lines
+
+
+def gemm_paths(bf16_dir: Path) -> str:
+    """How the bf16 runs' GEMMs ran (``bf16_gemms`` of their ``results.json``), counted."""
+    paths = Counter(json.loads(f.read_text()).get("bf16_gemms", "not recorded")
+                    for f in sorted(bf16_dir.glob("*/*/results.json")))  # fmt: skip
+    return ", ".join(f"{n} runs {path}" for path, n in sorted(paths.items())) or "no runs"
+
+
+def report(fp32_dir: Path, bf16_dir: Path, seeds: list[int], command: str,
+           notes_file: Path | None = None) -> str:  # fmt: skip
+    """The full markdown report: header, table, generated reading and the hand notes."""
+    lines = ["# bf16 against fp32 on results (issue 14)", "",
+             f"Generated {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by `{command}`, code version "
+             f"`{code_version()}`, on {machine()}.", "",
+             f"fp32 runs: `{fp32_dir}`; bf16 runs: `{bf16_dir}` ({gemm_paths(bf16_dir)}); "
+             f"seeds {seeds}. Mean over seeds and the 95 % percentile-bootstrap CI; the "
+             "difference is bf16 - fp32 in points, its CI from independent resamples; steps/s is "
+             "each run's recorded training rate, on the machine it ran on.", "",
+             table(fp32_dir, bf16_dir, seeds), "", "Reading (generated):", "",
+             *reading(fp32_dir, bf16_dir, seeds), ""]  # fmt: skip
+    if notes_file is not None and notes_file.exists():
+        lines += ["## Notes (hand-written, `PRECISION_NOTES.md`; check them against the "
+                  "numbers above)", "", notes_file.read_text().strip(), ""]  # fmt: skip
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fp32", type=Path, required=True, help="sweep dir of the fp32 runs")
@@ -65,10 +122,13 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    text = table(args.fp32, args.bf16, [int(s) for s in args.seeds.split(",")])
+    command = "python benchmarks/compare_precision.py " + " ".join(sys.argv[1:])
+    notes_file = args.out.parent / "PRECISION_NOTES.md" if args.out else None
+    seeds = [int(s) for s in args.seeds.split(",")]
+    text = report(args.fp32, args.bf16, seeds, command, notes_file)
     print(text)
     if args.out:
-        args.out.write_text(text + "\n")
+        args.out.write_text(text)
 
 
 if __name__ == "__main__":
