@@ -6,10 +6,11 @@ the profile (``profile.algos``, composed through Hydra exactly as the grid's run
 batch of random data; the replay-buffer sampling adds a few per cent, ``bench_train.py``)
 and one evaluation on 100 goals. A run then costs ``steps / rate`` plus its periodic and final
 evaluations, and the grid's runs are scheduled longest first on ``n_jobs`` workers (the
-reproduce app's order). It prints a table per algorithm config and the projected wall time,
-and the same with the levers a user can set on this machine (``algo.precision=fp32`` for
-CQL's sampled-action term when this CPU emulates bf16; ``profile.stack_seeds=true``: each
-stackable algorithm's seeds in one job per task, its rate measured stacked, per seed).
+reproduce app's order). It prints a table per algorithm config and the projected wall time
+as configured (with the profile's ``stack_seeds``: each stackable algorithm's seeds in one
+job per task, its rate measured stacked, per seed), and the same with the levers a user can
+set on this machine: ``algo.precision=fp32`` for CQL's sampled-action term when this CPU
+emulates bf16, and ``profile.stack_seeds`` flipped.
 
     .venv/bin/python benchmarks/bench_grid.py [--steps 100] [--cql-steps 5] [--n-jobs 2]
 """
@@ -91,11 +92,11 @@ def main() -> None:
     runs_per_algo = len(profile.tasks) * len(profile.seeds)
     cql = ("algo.precision=fp32",) if not native_cpu_bf16() else ()
     # lever -> (CQL overrides, seeds stacked into one job per algo x task where stackable)
-    levers = {"": ((), False)}
+    stack_seeds = bool(profile.get("stack_seeds"))
+    levers = {"": ((), stack_seeds)}
     if cql:
-        levers["CQL algo.precision=fp32"] = (cql, False)
-    levers[" + ".join(["CQL algo.precision=fp32"] * bool(cql) + ["profile.stack_seeds=true"])] = (
-        cql, True)  # fmt: skip
+        levers["CQL algo.precision=fp32"] = (cql, stack_seeds)
+    levers[f"profile.stack_seeds={str(not stack_seeds).lower()}"] = ((), not stack_seeds)
     seeds = len(profile.seeds)
 
     exp = _algo_config("bc", profile.experiment)[1]
@@ -127,7 +128,7 @@ def main() -> None:
             else:
                 run_s = exp["steps"] / rate + per_run_eval
                 durations += [run_s] * runs_per_algo
-            if lever == "" or extra or stacked:
+            if lever == "" or extra or (stack != stack_seeds and stackable(name)):
                 print(f"| {lever or 'as configured'} | {name} | {stacked or 1} | {rate:.1f} | "
                       f"{run_s / 60:.1f} | {runs_per_algo} |")  # fmt: skip
         walls[lever] = (schedule(durations, args.n_jobs), sum(durations))
