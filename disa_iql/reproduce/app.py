@@ -80,7 +80,7 @@ def warn_emulated_bf16(profile: DictConfig, algos: list[str]) -> None:
                        for a in slow if has_algo_precision(a))  # fmt: skip
         print(f"warning: {', '.join(slow)} ask for bf16 matmuls (algo.precision or "
               "experiment.precision) and this CPU emulates them (no AMX or AVX512-BF16): their "
-              "runs take 1.1-2x longer than in fp32 (`python benchmarks/bench_grid.py` "
+              "runs take 1-2x longer than in fp32 (`python benchmarks/bench_grid.py` "
               f"projects the grid here). For fp32, add {fix} (and no "
               "experiment.precision=bf16) and another runs_dir (a different run "
               "config)", flush=True)  # fmt: skip

@@ -205,7 +205,7 @@ def has_algo_precision(config: str) -> bool:
 def emulated_bf16(profile: ProfileConfig, algos: list[str]) -> list[str]:
     """The algo configs of ``algos`` whose runs would ask for bf16 matmuls (CQL's
     ``algo.precision``, or ``experiment.precision``) on this machine's CPU when it emulates
-    bf16 (on the fp32 kernels, 1.1-2x slower than fp32; BENCHMARKS.md) and no GPU is there
+    bf16 (on the fp32 kernels, 1-2x slower than fp32; BENCHMARKS.md) and no GPU is there
     to train on; the profile's overrides count."""
     if native_cpu_bf16() or torch.cuda.is_available():
         return []

@@ -75,7 +75,7 @@ def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
     if device.type == "cpu" and asked and not native_cpu_bf16():
         print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
               "AMX or AVX512-BF16): its bf16 GEMMs run on the fp32 kernels (the same "
-              "arithmetic, disa_iql/precision.py), so bf16 is slower here than fp32, 1.1-2x "
+              "arithmetic, disa_iql/precision.py), so bf16 is slower here than fp32, 1-2x "
               f"(BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a different "
               "run config)")  # fmt: skip
 
