@@ -66,14 +66,15 @@ def table(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "coun
 
 
 def reading(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "count") -> list[str]:
-    """Generated: per cell and metric whether the bf16 - fp32 CI excludes 0, and the verdict."""
+    """Generated: per cell and metric whether the bf16 - fp32 CI excludes 0, and the verdict,
+    over the cells with every seed finished on both sides."""
     lines, changed, compared = [], [], 0
     for task, algo in CELLS:
         cell = Cell(task, algo, penalty)
         a, b = collect(fp32_dir, [cell], seeds)[cell], collect(bf16_dir, [cell], seeds)[cell]
-        if not a.runs or not b.runs:
+        if a.missing or b.missing:  # a partial cell is in the table, not in the verdict
             lines.append(f"- {task} {algo_label(algo)}: not compared (fp32 {len(a.runs)}, "
-                         f"bf16 {len(b.runs)} finished runs)")  # fmt: skip
+                         f"bf16 {len(b.runs)} of {len(seeds)} finished runs)")  # fmt: skip
             continue
         for key, name in METRICS:
             if key in a.runs[0].metrics and key in b.runs[0].metrics:

@@ -58,7 +58,7 @@ def test_compare_precision_reports_bf16_runs_beside_fp32_runs(tiny_dataset, tmp_
     text = out.read_text()
     row = next(line for line in text.splitlines() if line.startswith("| in_dist | BC | success |"))
     assert row.count("[") == 3 and "| 2 / 2 |" in row
-    assert "ood IQL: not compared (fp32 0, bf16 0 finished runs)" in text
+    assert "ood IQL: not compared (fp32 0, bf16 0 of 2 finished runs)" in text
     assert "compared metrics the CI" in text or "bf16 changes the result" in text
     assert "2 runs fp32 kernels" in text or "2 runs native" in text
     assert text.rstrip().endswith("hand-written remark")
