@@ -135,8 +135,13 @@ def test_exception_mid_collection_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # neither the dataset nor its temporary directory
 
 
-def test_sigint_and_sigkill_during_generation(tmp_path):
-    """Ctrl-C removes the partial write; a hard kill leaves one that never opens."""
+def _ignore_sigint() -> None:
+    """As in a job started with ``&`` from a script: SIGINT inherited as ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_signals_during_generation(tmp_path):
+    """Ctrl-C / SIGTERM remove the partial write; a hard kill leaves one that never opens."""
     cmd = [
         sys.executable,
         "-m",
@@ -150,23 +155,31 @@ def test_sigint_and_sigkill_during_generation(tmp_path):
         "progress=false",
         "hydra.run.dir=" + str(tmp_path / "run"),
     ]
-    for sig, out in ((signal.SIGINT, tmp_path / "int"), (signal.SIGKILL, tmp_path / "kill")):
-        proc = subprocess.Popen([*cmd, f"out_dir={out}"], cwd=REPO, stderr=subprocess.PIPE)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        out = tmp_path / sig.name
+        proc = subprocess.Popen(
+            [*cmd, f"out_dir={out}"],
+            cwd=REPO,
+            stderr=subprocess.PIPE,
+            preexec_fn=_ignore_sigint if sig == signal.SIGINT else None,
+        )
         deadline = time.time() + 60
         while not list(out.glob(".in_dist.partial-*/chunks/000001")) and time.time() < deadline:
             time.sleep(0.1)
         assert list(out.glob(".in_dist.partial-*/chunks/000001")), "generation did not start"
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=60)
-        assert proc.returncode != 0
         assert not (out / "in_dist").exists()
         partial = list(out.glob(".in_dist.partial-*"))
-        if sig == signal.SIGINT:
-            assert partial == [], stderr.decode()[-2000:]
-        else:
+        if sig == signal.SIGKILL:
+            assert proc.returncode == -signal.SIGKILL
             assert len(partial) == 1
             with pytest.raises(DatasetError, match="metadata.json: missing"):
                 open_dataset(partial[0])
+        else:
+            assert proc.returncode == 128 + sig, stderr.decode()[-2000:]
+            assert f"signal {int(sig)}: generation stopped" in stderr.decode()
+            assert partial == [], stderr.decode()[-2000:]
         with pytest.raises(DatasetError, match="no dataset directory"):
             open_dataset(out / "in_dist")
 

@@ -7,6 +7,7 @@ full; whole episodes are then written, numbered in the order they finished, step
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -21,6 +22,7 @@ from disa_iql.data.layout import FLOAT_DTYPE
 from disa_iql.data.normalize import NormStats, denormalize_action, normalize_action
 from disa_iql.data.writer import DatasetWriter
 from disa_iql.runinfo import code_version
+from disa_iql.signals import GracefulStop
 from envs.factory import make_env
 from envs.soft_snake import SoftSnakeEnv
 
@@ -67,12 +69,15 @@ def collect(
     rng: torch.Generator | None = None,
     chunk_transitions: int = 1 << 18,
     progress: bool = True,
+    stop: GracefulStop | None = None,
 ) -> None:
     """Run ``n_episodes`` episodes in ``env``'s B slots and hand them to ``sink`` in chunks.
 
     A chunk is a TensorDict [n] of whole episodes with the layout's keys, ``episode`` ids
     numbered 0.. in the order episodes finished. Memory stays within about
     ``chunk_transitions + B * max_steps`` rows. ``rng`` drives the exploration noise.
+    A signal caught by ``stop`` ends the collection after the current env step with
+    ``SystemExit(128 + signal)``.
     """
     if n_episodes < 1:
         raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
@@ -88,6 +93,11 @@ def collect(
     td = env.reset()
     with torch.no_grad():
         while ended < n_episodes:
+            if stop is not None and stop.signum:
+                bar.close()
+                message = f"signal {stop.signum}: generation stopped, its partial write deleted"
+                print(message, file=sys.stderr)
+                raise SystemExit(128 + stop.signum)
             td = policy(td)
             td.set("action", noise(td.get("action"), low, high, rng))
             nxt = env.step(td).get("next")
@@ -191,16 +201,18 @@ def generate_dataset(
     low, high = env.action_spec.space.low[0], env.action_spec.space.high[0]
     start = time.perf_counter()
     with DatasetWriter(path, overwrite=overwrite) as writer:
-        collect(
-            env,
-            make_policy(env),
-            n_episodes,
-            writer.write,
-            noise=noise,
-            rng=torch.Generator().manual_seed(int(seeds[1])),
-            chunk_transitions=chunk_transitions,
-            progress=progress,
-        )
+        with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leaving the writer deletes the write
+            collect(
+                env,
+                make_policy(env),
+                n_episodes,
+                writer.write,
+                noise=noise,
+                rng=torch.Generator().manual_seed(int(seeds[1])),
+                chunk_transitions=chunk_transitions,
+                progress=progress,
+                stop=stop,
+            )
         collect_s = time.perf_counter() - start
         data = writer.consolidate()
         stats = NormStats.compute(
