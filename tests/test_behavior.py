@@ -232,12 +232,16 @@ def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
         behavior__batch_size=32,
     )
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
-    while not (run / "last" / "policy.json").exists():
-        assert proc.poll() is None and time.monotonic() < deadline, "no evaluation happened"
-        time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+    try:
+        deadline = time.monotonic() + 240
+        while not (run / "last" / "policy.json").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "no evaluation happened"
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:  # a failed check leaves no trainer running
+        proc.kill()
+        proc.wait()
     assert proc.returncode == 0, err[-2000:]
     assert "interrupted" in out
     assert json.loads((run / "summary.json").read_text())["interrupted"] is True

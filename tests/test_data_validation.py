@@ -163,12 +163,16 @@ def test_signals_during_generation(tmp_path):
             stderr=subprocess.PIPE,
             preexec_fn=_ignore_sigint if sig == signal.SIGINT else None,
         )
-        deadline = time.time() + 60
-        while not list(out.glob(".in_dist.partial-*/chunks/000001")) and time.time() < deadline:
-            time.sleep(0.1)
-        assert list(out.glob(".in_dist.partial-*/chunks/000001")), "generation did not start"
-        proc.send_signal(sig)
-        _, stderr = proc.communicate(timeout=60)
+        try:
+            deadline = time.time() + 60
+            while not list(out.glob(".in_dist.partial-*/chunks/000001")) and time.time() < deadline:
+                time.sleep(0.1)
+            assert list(out.glob(".in_dist.partial-*/chunks/000001")), "generation did not start"
+            proc.send_signal(sig)
+            _, stderr = proc.communicate(timeout=60)
+        finally:  # a failed check leaves no generator running
+            proc.kill()
+            proc.wait()
         assert not (out / "in_dist").exists()
         partial = list(out.glob(".in_dist.partial-*"))
         if sig == signal.SIGKILL:
