@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from disa_iql.algorithms import algo_label
-from disa_iql.reproduce.collect import Cell, collect
+from disa_iql.reproduce.collect import Cell, CellRuns, collect
 from disa_iql.reproduce.stats import bootstrap_ci, bootstrap_diff
 from disa_iql.runinfo import code_version, machine
 
@@ -42,13 +42,20 @@ def _steps_per_second(runs) -> float:
     return float(np.mean(rates)) if rates else float("nan")
 
 
-def table(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "count") -> str:
-    """The markdown comparison of every cell of :data:`CELLS` with runs on both sides."""
+def pairs(fp32_dir: Path, bf16_dir: Path, seeds: list[int],
+          penalty: str = "count") -> dict[Cell, tuple[CellRuns, CellRuns]]:  # fmt: skip
+    """``(fp32, bf16)`` finished runs of every cell of :data:`CELLS`."""
+    cells = [Cell(task, algo, penalty) for task, algo in CELLS]
+    fp32, bf16 = collect(fp32_dir, cells, seeds), collect(bf16_dir, cells, seeds)
+    return {cell: (fp32[cell], bf16[cell]) for cell in cells}
+
+
+def table(found: dict[Cell, tuple[CellRuns, CellRuns]]) -> str:
+    """The markdown comparison of every cell with runs on both sides."""
     lines = ["| task | algo | metric | fp32 [95% CI] | bf16 [95% CI] | bf16 - fp32 [95% CI] "
              "| seeds fp32 / bf16 | steps/s fp32 / bf16 |", "|" + "---|" * 8]  # fmt: skip
-    for task, algo in CELLS:
-        cell = Cell(task, algo, penalty)
-        a, b = collect(fp32_dir, [cell], seeds)[cell], collect(bf16_dir, [cell], seeds)[cell]
+    for cell, (a, b) in found.items():
+        task, algo = cell.task, cell.algo
         if not a.runs or not b.runs:
             continue
         speed = f"{_steps_per_second(a.runs):.0f} / {_steps_per_second(b.runs):.0f}"
@@ -65,16 +72,16 @@ def table(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "coun
     return "\n".join(lines)
 
 
-def reading(fp32_dir: Path, bf16_dir: Path, seeds: list[int], penalty: str = "count") -> list[str]:
+def reading(found: dict[Cell, tuple[CellRuns, CellRuns]]) -> list[str]:
     """Generated: per cell and metric whether the bf16 - fp32 CI excludes 0, and the verdict,
     over the cells with every seed finished on both sides."""
     lines, changed, compared = [], [], 0
-    for task, algo in CELLS:
-        cell = Cell(task, algo, penalty)
-        a, b = collect(fp32_dir, [cell], seeds)[cell], collect(bf16_dir, [cell], seeds)[cell]
+    for cell, (a, b) in found.items():
+        task, algo = cell.task, cell.algo
         if a.missing or b.missing:  # a partial cell is in the table, not in the verdict
+            n_seeds = len(a.runs) + len(a.missing)
             lines.append(f"- {task} {algo_label(algo)}: not compared (fp32 {len(a.runs)}, "
-                         f"bf16 {len(b.runs)} of {len(seeds)} finished runs)")  # fmt: skip
+                         f"bf16 {len(b.runs)} of {n_seeds} finished runs)")  # fmt: skip
             continue
         for key, name in METRICS:
             if key in a.runs[0].metrics and key in b.runs[0].metrics:
@@ -101,6 +108,7 @@ def gemm_paths(bf16_dir: Path) -> str:
 def report(fp32_dir: Path, bf16_dir: Path, seeds: list[int], command: str,
            notes_file: Path | None = None) -> str:  # fmt: skip
     """The full markdown report: header, table, generated reading and the hand notes."""
+    found = pairs(fp32_dir, bf16_dir, seeds)
     lines = ["# bf16 against fp32 on results (issue 14)", "",
              f"Generated {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by `{command}`, code version "
              f"`{code_version()}`, on {machine()}.", "",
@@ -108,8 +116,7 @@ def report(fp32_dir: Path, bf16_dir: Path, seeds: list[int], command: str,
              f"seeds {seeds}. Mean over seeds and the 95 % percentile-bootstrap CI; the "
              "difference is bf16 - fp32 in points, its CI from independent resamples; steps/s is "
              "each run's recorded training rate, on the machine it ran on.", "",
-             table(fp32_dir, bf16_dir, seeds), "", "Reading (generated):", "",
-             *reading(fp32_dir, bf16_dir, seeds), ""]  # fmt: skip
+             table(found), "", "Reading (generated):", "", *reading(found), ""]  # fmt: skip
     if notes_file is not None and notes_file.exists():
         lines += ["## Notes (hand-written, `PRECISION_NOTES.md`; check them against the "
                   "numbers above)", "", notes_file.read_text().strip(), ""]  # fmt: skip

@@ -232,18 +232,19 @@ def test_authors_cql_protocol_builds_the_switches_into_the_loss():
     assert float(algo.loss.log_alpha_prime) > before
 
 
-def test_bf16_on_a_cpu_that_emulates_it_is_warned(monkeypatch, capsys):
+def test_bf16_on_a_cpu_that_emulates_it_is_warned(capsys):
     from disa_iql.train import seed_run as app
 
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32])
     algo, cpu = make_algorithm(cfg, 11, ACT), torch.device("cpu")
-    monkeypatch.setattr(app, "native_cpu_bf16", lambda: False)
+    algo.emulate_bf16 = True
     app.warn_emulated_bf16(algo, cpu)
     assert "fp32 kernels" in (out := capsys.readouterr().out) and "algo.precision=fp32" in out
     algo.matmul_dtype = torch.bfloat16
     app.warn_emulated_bf16(algo, cpu)
     assert "set experiment.precision=fp32 algo.precision=fp32" in capsys.readouterr().out
-    monkeypatch.setattr(app, "native_cpu_bf16", lambda: True)
-    app.warn_emulated_bf16(algo, cpu)
+    native = make_algorithm(cfg, 11, ACT)
+    native.emulate_bf16 = False  # the native kernels: nothing to warn about
+    app.warn_emulated_bf16(native, cpu)
     assert capsys.readouterr().out == ""

@@ -23,7 +23,7 @@ from disa_iql.counts import VisitationCounter
 from disa_iql.data import OfflineDataset, Preprocess
 from disa_iql.evaluate import EvalResult, evaluate_policy, save_evaluation
 from disa_iql.policy import UnitActionPolicy
-from disa_iql.runinfo import MetricsTable, code_version, native_cpu_bf16, write_json
+from disa_iql.runinfo import MetricsTable, code_version, write_json
 from disa_iql.train.checkpoint import (
     LATEST,
     RunMeta,
@@ -72,7 +72,7 @@ def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
         ("experiment.precision", algo.matmul_dtype == torch.bfloat16),
         ("algo.precision", getattr(algo.loss, "precision", None) == "bf16"),
     ) if on]  # fmt: skip
-    if device.type == "cpu" and asked and not native_cpu_bf16():
+    if device.type == "cpu" and asked and algo.emulating_bf16:
         print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
               "AMX or AVX512-BF16): its bf16 GEMMs run on the fp32 kernels (the same "
               "arithmetic, disa_iql/precision.py), so bf16 is slower here than fp32, 1-2x "
