@@ -254,6 +254,9 @@ def test_reading_names_the_switch_that_carries_the_gain():
     assert "IQL all goals: ours 91.0 [90.0, 92.0], the fork 95.1" in text and "outside" in text
     tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
     assert "| authors | 91.0 [90.0, 92.0] | 98.0 [97.0, 99.0] | +7.0 [+5.7, +8.3] |" in tables
+    found[1].by[("ood", "disa_iql")].missing = [3, 4]  # a partial cell says so
+    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    assert "| standard | 96.0 [95.0, 97.0] | 96.0 [95.0, 97.0] (3 of 5 seeds) |" in tables
 
 
 def test_smoke_attribution_end_to_end(tmp_path):

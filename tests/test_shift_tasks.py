@@ -23,6 +23,7 @@ from disa_iql.reproduce.shifts import (
     plot_sectors,
     sector_table,
     seen_unseen,
+    shift_table,
 )
 from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.config import check_dataset_matches
@@ -150,6 +151,10 @@ def test_sector_and_difference_tables_by_hand(tmp_path):
     table = sector_table(found, ["quarter"], ["iql", "disa_iql"], 1000)
     assert len(table) == 3  # DiSA-IQL's runs have no sector metrics: no row
     assert table[2].startswith("| quarter | IQL | 10.0 [") and "| 40.0 [" in table[2]
+    partial = _cell("iql", [0.5], **sectors)
+    partial.runs.missing = [1, 2]
+    rows = shift_table({("quarter", "iql"): partial}, ["quarter"], ["iql"], 1000)
+    assert rows[2].startswith("| quarter | IQL (1 of 3 seeds) | 50.0 [50.0, 50.0] |")
     diffs = difference_table(found, ["quarter"], ["iql", "disa_iql"], "iql", 1000)
     # all goals: mean(70, 80) - mean(50, 60) = +20 points; the same on the unseen goals
     assert (

@@ -56,8 +56,9 @@ def check_finished(report: Path, cells: list) -> Path:
     print(f"report: {report}")
     if missing:
         raise ReproduceError(
-            f"{len(missing)} cells lack finished runs (marked 'missing' in {report}); rerun the "
-            "same command to resume them"
+            f"{len(missing)} cells lack finished runs (marked 'missing', or with their "
+            f"finished seeds as '(n of m seeds)', in {report}); rerun the same command to "
+            "resume them"
         )
     return report
 

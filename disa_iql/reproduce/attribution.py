@@ -223,6 +223,15 @@ def _ci(values: np.ndarray, samples: int) -> Estimate | None:
     return bootstrap_ci(values, samples=samples) if values.size else None
 
 
+def _estimate_cell(runs: CellRuns, key: str, scale: float, decimals: int, samples: int) -> str:
+    """``mean [95% CI]`` of ``key`` over the finished seeds, with ``(n of m seeds)`` where
+    some have not finished; ``missing`` without any."""
+    text = format_estimate(_ci(_values(runs, key, scale), samples), decimals)
+    if runs.runs and runs.missing:
+        text += f" ({len(runs.runs)} of {len(runs.runs) + len(runs.missing)} seeds)"
+    return text
+
+
 def gain(rr: RowRuns, task: str, algos: list[str], key: str, samples: int) -> Estimate | None:
     """Penalised minus reference algorithm (``algos`` = [reference, penalised]) of ``key``
     (a rate, in points), mean and 95% CI; ``None`` without runs on a side."""
@@ -273,14 +282,13 @@ def task_tables(found: list[RowRuns], task: str, algos: list[str], samples: int)
     for rr in found:
         cells = []
         for _, key, scale, dec in keys:
-            cells += [format_estimate(_ci(_values(rr.by[(task, a)], key, scale), samples), dec)
-                      for a in algos]  # fmt: skip
+            cells += [_estimate_cell(rr.by[(task, a)], key, scale, dec, samples) for a in algos]
             cells.append(_signed(gain(rr, task, algos, key, samples)))
         lines.append(f"| {rr.row.label} | " + " | ".join(cells) + " |")
     head = ["row", *(f"{algo_label(a)} {label}" for label, *_ in METRICS[2:] for a in algos)]
     lines += ["", "| " + " | ".join(head) + " |", "|---" + "|---:" * (len(head) - 1) + "|"]
     for rr in found:
-        cells = [format_estimate(_ci(_values(rr.by[(task, a)], key, scale), samples), dec)
+        cells = [_estimate_cell(rr.by[(task, a)], key, scale, dec, samples)
                  for _, key, scale, dec in METRICS[2:] for a in algos]  # fmt: skip
         lines.append(f"| {rr.row.label} | " + " | ".join(cells) + " |")
     return lines

@@ -80,6 +80,15 @@ def collect_shifts(sweep: Path, tasks: list[str], algos: list[str], penalty: str
     return out
 
 
+def _label(sc: ShiftCell) -> str:
+    """The algorithm's label, with ``(n of m seeds)`` where some seeds have not finished (a
+    one-seed CI is a point, not a precise estimate)."""
+    label, runs = algorithm_spec(sc.runs.cell.algo).label, sc.runs
+    if runs.runs and runs.missing:
+        label += f" ({len(runs.runs)} of {len(runs.runs) + len(runs.missing)} seeds)"
+    return label
+
+
 def _cell(sc: ShiftCell, key: str, samples: int) -> str:
     if not sc.runs.runs:
         return "missing"
@@ -101,7 +110,7 @@ def shift_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algos
         for algo in algos:
             sc = found[(task, algo)]
             cells = [_cell(sc, k, samples) for k in (*PARTS, "gap")]
-            lines.append(f"| {task} | {algorithm_spec(algo).label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {task} | {_label(sc)} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -115,7 +124,8 @@ def sector_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algo
             if not (runs := _sector_runs(found, task, algo)):
                 continue
             cells = [format_estimate(e, 1) for e in _sector_estimates(runs, samples)]
-            lines.append(f"| {task} | {algorithm_spec(algo).label} | " + " | ".join(cells) + " |")
+            label = _label(found[(task, algo)])
+            lines.append(f"| {task} | {label} | " + " | ".join(cells) + " |")
     if not lines:
         return []
     head = " | ".join(f"sector {k} ({90 * k}-{90 * (k + 1)} deg)" for k in range(SECTORS))
