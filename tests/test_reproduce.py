@@ -69,6 +69,10 @@ def test_paper_table_markdown_and_latex_hold_ours_and_the_paper():
     latex = to_latex(table, "tab:ood")
     assert "\\begin{tabular}{lrrrr}" in latex and "\\label{tab:ood}" in latex
     assert "success rate (\\%), paper & 58.8 & 33.2 & 75.8 & 91.2 \\\\" in latex
+    columns[1].missing = [3, 4]  # a partial column says how many seeds finished
+    assert to_markdown(paper_table("ood", columns, 2000)).splitlines()[0] == (
+        "| | BC | CQL (3 of 5 seeds) | IQL | DiSA-IQL |"
+    )
 
 
 def test_reading_states_reproduced_and_not_reproduced_pairs():

@@ -226,10 +226,7 @@ def _ci(values: np.ndarray, samples: int) -> Estimate | None:
 def _estimate_cell(runs: CellRuns, key: str, scale: float, decimals: int, samples: int) -> str:
     """``mean [95% CI]`` of ``key`` over the finished seeds, with ``(n of m seeds)`` where
     some have not finished; ``missing`` without any."""
-    text = format_estimate(_ci(_values(runs, key, scale), samples), decimals)
-    if runs.runs and runs.missing:
-        text += f" ({len(runs.runs)} of {len(runs.runs) + len(runs.missing)} seeds)"
-    return text
+    return format_estimate(_ci(_values(runs, key, scale), samples), decimals) + runs.seeds_note
 
 
 def gain(rr: RowRuns, task: str, algos: list[str], key: str, samples: int) -> Estimate | None:

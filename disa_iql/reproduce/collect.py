@@ -50,6 +50,14 @@ class CellRuns:
         """``metric`` of every finished seed, [n_runs]."""
         return np.array([r.metrics[metric] for r in self.runs], dtype=np.float64)
 
+    @property
+    def seeds_note(self) -> str:
+        """``" (n of m seeds)"`` where some seeds have not finished, else ``""``: a report
+        marks a partial cell so its CI (a point, with one seed) is not read as a full one."""
+        if not self.runs or not self.missing:
+            return ""
+        return f" ({len(self.runs)} of {len(self.runs) + len(self.missing)} seeds)"
+
 
 def read_curve(metrics_json: Path) -> list[dict[str, float]]:
     """The periodic-evaluation rows of a run's ``metrics.json`` (steps ascending)."""

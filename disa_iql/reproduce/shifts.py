@@ -81,12 +81,8 @@ def collect_shifts(sweep: Path, tasks: list[str], algos: list[str], penalty: str
 
 
 def _label(sc: ShiftCell) -> str:
-    """The algorithm's label, with ``(n of m seeds)`` where some seeds have not finished (a
-    one-seed CI is a point, not a precise estimate)."""
-    label, runs = algorithm_spec(sc.runs.cell.algo).label, sc.runs
-    if runs.runs and runs.missing:
-        label += f" ({len(runs.runs)} of {len(runs.runs) + len(runs.missing)} seeds)"
-    return label
+    """The algorithm's label, with ``(n of m seeds)`` where some seeds have not finished."""
+    return algorithm_spec(sc.runs.cell.algo).label + sc.runs.seeds_note
 
 
 def _cell(sc: ShiftCell, key: str, samples: int) -> str:

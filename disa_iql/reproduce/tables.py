@@ -37,6 +37,11 @@ def estimate(runs: CellRuns, metric: str, scale: float, samples: int) -> Estimat
     return bootstrap_ci(runs.values(metric) * scale, samples=samples)
 
 
+def column_labels(columns: list[CellRuns]) -> list[str]:
+    """Each column's algorithm, with ``(n of m seeds)`` where some seeds have not finished."""
+    return [algo_label(c.cell.algo) + c.seeds_note for c in columns]
+
+
 def paper_table(task: str, columns: list[CellRuns], samples: int) -> Table:
     """Table I (``in_dist``) or II (``ood``): success rate, average reward, average steps."""
     rows = [
@@ -44,7 +49,7 @@ def paper_table(task: str, columns: list[CellRuns], samples: int) -> Table:
             [PAPER.get(task, {}).get(c.cell.algo, {}).get(key) for c in columns], decimals)
         for key, label, scale, decimals in METRICS
     ]  # fmt: skip
-    return Table(TABLE_TITLES.get(task, task), [algo_label(c.cell.algo) for c in columns], rows)
+    return Table(TABLE_TITLES.get(task, task), column_labels(columns), rows)
 
 
 def half_table(columns: list[CellRuns], samples: int) -> Table:
@@ -56,7 +61,7 @@ def half_table(columns: list[CellRuns], samples: int) -> Table:
         for prefix, half in HALVES
     ]  # fmt: skip
     title = "Table II by half: seen (left, in the data) and unseen (right) goals"
-    return Table(title, [algo_label(c.cell.algo) for c in columns], rows)
+    return Table(title, column_labels(columns), rows)
 
 
 def format_estimate(e: Estimate | None, decimals: int, latex: bool = False) -> str:
