@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 from types import FrameType
 from typing import Any
 
@@ -29,6 +30,13 @@ class GracefulStop:
         except ValueError:  # not the main thread: keep the default handlers
             self._previous = {}
         return self
+
+    def exit_if_requested(self, message: str) -> None:
+        """If a signal was caught: print ``signal N: <message>`` to stderr and raise
+        ``SystemExit(128 + N)`` (a loop calls this between its steps)."""
+        if self.signum:
+            print(f"signal {self.signum}: {message}", file=sys.stderr)
+            raise SystemExit(128 + self.signum)
 
     def __exit__(self, *exc: object) -> None:
         for s, handler in self._previous.items():

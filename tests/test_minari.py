@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -217,3 +219,49 @@ def test_training_runs_on_an_imported_dataset(minari_export, tmp_path):
     path = import_minari(DATASET_ID, tmp_path / "imported", minari_export).path
     results = run(compose_train(path, "experiment.steps=20", algo="bc"), tmp_path / "run")
     assert 0 <= results["metrics"]["success_rate"] <= 1
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_export_and_import_and_deletes_the_partial_write(
+    tiny_dataset, minari_export, tmp_path, monkeypatch, capsys, sig
+):
+    """Ctrl-C / SIGTERM during a conversion (a real signal to this process, sent once the
+    conversion is under way, with SIGINT ignored as in a job started with ``&``): exit
+    128 + signal, a one-line message, and nothing left where the output would be."""
+    from disa_iql.data import minari_io
+
+    def signal_once(function):
+        def wrapped(*args, **kwargs):
+            if not sent:
+                sent.append(sig)
+                os.kill(os.getpid(), sig)
+            return function(*args, **kwargs)
+
+        return wrapped
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        sent: list = []
+        monkeypatch.setattr(minari_io, "_episode_rows", signal_once(minari_io._episode_rows))
+        with pytest.raises(SystemExit) as stopped:
+            import_minari(DATASET_ID, tmp_path / "back", minari_export)
+        assert stopped.value.code == 128 + sig and sent
+        assert not (tmp_path / "back").exists()
+        assert list(tmp_path.iterdir()) == []  # no temporary directory left either
+
+        sent.clear()
+        create = minari.create_dataset_from_buffers
+        monkeypatch.setattr(minari, "create_dataset_from_buffers", signal_once(create))
+        root = tmp_path / "root"
+        with pytest.raises(SystemExit) as stopped:
+            export_minari(tiny_dataset, "soft-snake/stopped-v0", root)
+        assert stopped.value.code == 128 + sig and sent
+        with minari_root(root):
+            from minari.storage import get_dataset_path
+
+            assert not get_dataset_path("soft-snake/stopped-v0").exists()
+        err = capsys.readouterr().err
+        assert err.count(f"signal {int(sig)}: conversion stopped, its partial write deleted") == 2
+        assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # the caller's handler is back
+    finally:
+        signal.signal(signal.SIGINT, previous)

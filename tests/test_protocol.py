@@ -257,6 +257,13 @@ def test_reading_names_the_switch_that_carries_the_gain():
     found[1].by[("ood", "disa_iql")].missing = [3, 4]  # a partial cell says so
     tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
     assert "| standard | 96.0 [95.0, 97.0] | 96.0 [95.0, 97.0] (3 of 5 seeds) |" in tables
+    found[0] = row(Row("authors"), [0.90, 0.91, 0.92], [0.97])  # one seed on a side: no CI
+    found[0].by[("ood", "disa_iql")].missing = [1, 2]
+    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    assert "| 97.0 [97.0, 97.0] (1 of 3 seeds) | +6.0, one seed on a side: no CI |" in tables
+    text = "\n".join(attribution.reading(found, "ood", algos, 2000))
+    assert "success +6.0, one seed on a side: no CI (not resolved)" in text
+    assert "Gain, all goals" not in text  # no CI to hold the fork's gain against
 
 
 def test_smoke_attribution_end_to_end(tmp_path):

@@ -7,7 +7,6 @@ full; whole episodes are then written, numbered in the order they finished, step
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -95,9 +94,7 @@ def collect(
         while ended < n_episodes:
             if stop is not None and stop.signum:
                 bar.close()
-                message = f"signal {stop.signum}: generation stopped, its partial write deleted"
-                print(message, file=sys.stderr)
-                raise SystemExit(128 + stop.signum)
+                stop.exit_if_requested("generation stopped, its partial write deleted")
             td = policy(td)
             td.set("action", noise(td.get("action"), low, high, rng))
             nxt = env.step(td).get("next")

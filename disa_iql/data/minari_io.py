@@ -42,6 +42,7 @@ from disa_iql.data.validate import check_contents, check_normalization
 from disa_iql.data.writer import DatasetWriter
 from disa_iql.errors import ConfigError, DatasetError, UserError, reported_errors
 from disa_iql.runinfo import code_version
+from disa_iql.signals import GracefulStop
 from envs.factory import ENV_SETTINGS, action_bounds
 from envs.gym_wrapper import GYM_ID, SoftSnakeGymEnv
 from envs.soft_snake import ACTION_DIMS, OBS_DIMS
@@ -51,6 +52,8 @@ METADATA_KEY = "disa_iql"
 #: SoftSnakeEnv's defaults, for datasets whose env spec does not set them
 ENV_DEFAULTS: dict[str, Any] = {"goal_region": "full", "radius_range": [0.3, 0.8], "max_steps": 150}
 INSTALL = 'pip install -e ".[minari]"'
+#: the message of a conversion stopped by a signal (Ctrl-C, SIGTERM) before it finished
+STOPPED = "conversion stopped, its partial write deleted"
 
 
 def _minari() -> Any:
@@ -101,13 +104,15 @@ def gym_env(env: dict) -> SoftSnakeGymEnv:
     return made
 
 
-def _episode_buffers(data: TensorDict) -> Iterator[Any]:
-    """One Minari ``EpisodeBuffer`` per episode of ``data`` [N] (rows of whole episodes)."""
+def _episode_buffers(data: TensorDict, stop: GracefulStop) -> Iterator[Any]:
+    """One Minari ``EpisodeBuffer`` per episode of ``data`` [N] (rows of whole episodes);
+    a signal caught by ``stop`` ends the export before the next episode."""
     from minari.data_collector import EpisodeBuffer
 
     a = {key_name(f.key): data.get(f.key).numpy() for f in FIELDS}
     ends = (np.flatnonzero(a["next/done"][:, 0]) + 1).tolist()
     for index, (start, end) in enumerate(zip([0, *ends[:-1]], ends, strict=True)):
+        stop.exit_if_requested(STOPPED)
         rows = {name: array[start:end] for name, array in a.items()}
         goal, success = rows["goal"], rows["next/success"][:, 0]
         yield EpisodeBuffer(
@@ -153,12 +158,12 @@ def export_minari(
                 f"{path}: a Minari dataset {dataset_id!r} already exists; delete it (minari "
                 "delete ID) or export under another id or version (e.g. -v1)"
             )
-        try:
-            with warnings.catch_warnings():  # author_email, code_permalink: none to give
+        try:  # Ctrl-C / SIGTERM stop the export between episodes; the except deletes it
+            with GracefulStop() as stop, warnings.catch_warnings():  # no author_email to give
                 warnings.filterwarnings("ignore", category=UserWarning, module="minari")
                 created = minari.create_dataset_from_buffers(
                     dataset_id,
-                    _episode_buffers(ds.data),
+                    _episode_buffers(ds.data, stop),
                     env=env,
                     eval_env=eval_spec,
                     algorithm_name=f"behaviour policy: {behavior.get('kind')}",
@@ -166,6 +171,7 @@ def export_minari(
                     description=description,
                     data_format="hdf5",
                 )
+                stop.exit_if_requested(STOPPED)  # a signal while minari wrote the files
             created.storage.update_metadata({METADATA_KEY: ours})
         except BaseException:
             shutil.rmtree(path, ignore_errors=True)
@@ -324,13 +330,18 @@ def import_minari(
         with DatasetWriter(out, overwrite=overwrite) as writer:
             rows: list[TensorDict] = []
             n_episodes = 0
-            for n_episodes, episode in enumerate(mds.iterate_episodes(), start=1):
-                rows.append(_episode_rows(dataset_id, episode, n_episodes - 1, mode))
-                if sum(len(r) for r in rows) >= chunk_transitions:
+            # Ctrl-C / SIGTERM stop the reading between episodes; leaving the writer deletes
+            # the write (consolidating and publishing stay outside: a Ctrl-C there aborts)
+            with GracefulStop() as stop:
+                for n_episodes, episode in enumerate(mds.iterate_episodes(), start=1):
+                    stop.exit_if_requested(STOPPED)
+                    rows.append(_episode_rows(dataset_id, episode, n_episodes - 1, mode))
+                    if sum(len(r) for r in rows) >= chunk_transitions:
+                        writer.write(torch.cat(rows))
+                        rows = []
+                if rows:
                     writer.write(torch.cat(rows))
-                    rows = []
-            if rows:
-                writer.write(torch.cat(rows))
+                stop.exit_if_requested(STOPPED)
             if n_episodes == 0:
                 raise DatasetError(f"Minari dataset {dataset_id!r} holds no episode")
             data = writer.consolidate()

@@ -254,8 +254,12 @@ def gain_change(rr: RowRuns, base: RowRuns, task: str, algos: list[str], key: st
 
 
 def _signed(e: Estimate | None, decimals: int = 1) -> str:
+    """``+mean [+low, +high]``; no interval where a side has one seed (a bootstrap of one
+    value is a zero-width interval, not a CI)."""
     if e is None:
         return "missing"
+    if e.n < 2:
+        return f"{e.mean:+.{decimals}f}, one seed on a side: no CI"
     return f"{e.mean:+.{decimals}f} [{e.low:+.{decimals}f}, {e.high:+.{decimals}f}]"
 
 
@@ -293,7 +297,7 @@ def task_tables(found: list[RowRuns], task: str, algos: list[str], samples: int)
 
 def _verdict(e: Estimate) -> str:
     if e.n < 2:
-        return "one seed on a side: no CI"
+        return "not resolved"
     return "CI excludes 0" if e.low > 0 or e.high < 0 else "CI includes 0: not resolved"
 
 
@@ -321,7 +325,7 @@ def fork_check(rr: RowRuns, task: str, algos: list[str], samples: int) -> list[s
                                          ("unseen half", "right_success_rate"))):  # fmt: skip
             g = gain(rr, task, algos, key, samples)
             fork = np.mean(AUTHORS_FORK_OOD[algos[1]][i]) - np.mean(AUTHORS_FORK_OOD[algos[0]][i])
-            if g is not None:
+            if g is not None and g.n >= 2:
                 inside = "inside" if g.low <= fork <= g.high else "outside"
                 out.append(f"Gain, {what}: ours {_signed(g)}, the fork {fork:+.1f}: {inside} "
                            "our CI.")  # fmt: skip
