@@ -237,14 +237,14 @@ def test_bf16_on_a_cpu_that_emulates_it_is_warned(capsys):
 
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS["cql"].config))
     cfg.update(hidden_sizes=[32, 32])
-    algo, cpu = make_algorithm(cfg, 11, ACT), torch.device("cpu")
+    algo = make_algorithm(cfg, 11, ACT)
     algo.emulate_bf16 = True
-    app.warn_emulated_bf16(algo, cpu)
+    app.warn_emulated_bf16(algo)
     assert "fp32 kernels" in (out := capsys.readouterr().out) and "algo.precision=fp32" in out
     algo.matmul_dtype = torch.bfloat16
-    app.warn_emulated_bf16(algo, cpu)
+    app.warn_emulated_bf16(algo)
     assert "set experiment.precision=fp32 algo.precision=fp32" in capsys.readouterr().out
     native = make_algorithm(cfg, 11, ACT)
     native.emulate_bf16 = False  # the native kernels: nothing to warn about
-    app.warn_emulated_bf16(native, cpu)
+    app.warn_emulated_bf16(native)
     assert capsys.readouterr().out == ""

@@ -115,9 +115,18 @@ class Algorithm:
     emulate_bf16: bool | None = None
 
     @property
+    def bf16_settings(self) -> list[str]:
+        """The config keys that give its update bf16 matmuls: ``experiment.precision``
+        (``matmul_dtype``) and CQL's ``algo.precision``; empty in fp32."""
+        return [key for key, on in (
+            ("experiment.precision", self.matmul_dtype == torch.bfloat16),
+            ("algo.precision", getattr(self.loss, "precision", "") == "bf16"),
+        ) if on]  # fmt: skip
+
+    @property
     def asks_bf16(self) -> bool:
-        """Whether its update has bf16 matmuls: ``matmul_dtype``, or CQL's ``precision``."""
-        return self.matmul_dtype == torch.bfloat16 or getattr(self.loss, "precision", "") == "bf16"
+        """Whether its update has bf16 matmuls (:attr:`bf16_settings`)."""
+        return bool(self.bf16_settings)
 
     @functools.cached_property
     def emulating_bf16(self) -> bool:

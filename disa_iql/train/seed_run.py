@@ -66,18 +66,15 @@ def make_buffer(
     return buffer, info
 
 
-def warn_emulated_bf16(algo: Algorithm, device: torch.device) -> None:
-    """Print a warning when a run asks for bf16 matmuls on a CPU that emulates them."""
-    asked = [key for key, on in (
-        ("experiment.precision", algo.matmul_dtype == torch.bfloat16),
-        ("algo.precision", getattr(algo.loss, "precision", None) == "bf16"),
-    ) if on]  # fmt: skip
-    if device.type == "cpu" and asked and algo.emulating_bf16:
-        print(f"warning: {' and '.join(asked)} = bf16 on a CPU without bf16 instructions (no "
-              "AMX or AVX512-BF16): its bf16 GEMMs run on the fp32 kernels (the same "
-              "arithmetic, disa_iql/precision.py), so bf16 is slower here than fp32, 1-2x "
-              f"(BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a different "
-              "run config)")  # fmt: skip
+def warn_emulated_bf16(algo: Algorithm) -> None:
+    """Print a warning when a run's bf16 matmuls run on the fp32 kernels (emulated)."""
+    if algo.emulating_bf16:
+        asked = algo.bf16_settings
+        print(f"warning: {' and '.join(asked)} = bf16, and its bf16 GEMMs run on the fp32 "
+              "kernels (the same arithmetic, disa_iql/precision.py; automatic on a CPU "
+              "without bf16 instructions: no AMX or AVX512-BF16), so bf16 is slower here than "
+              f"fp32, 1-2x (BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a "
+              "different run config)")  # fmt: skip
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
@@ -132,7 +129,7 @@ class SeedRun:
         meta = RunMeta.from_dataset(config, ds)
         algo = build_algorithm(meta, device)
         algo.matmul_dtype = MATMUL_DTYPES[cfg.experiment.precision]
-        warn_emulated_bf16(algo, device)
+        warn_emulated_bf16(algo)
         sampler = torch.Generator(device=device).manual_seed(cfg.seed)
         buffer, count_stats = make_buffer(ds, algo, cfg, device, sampler)
         return cls(cfg, run_dir, config, meta, algo, sampler, buffer, count_stats, device, state)
