@@ -205,11 +205,28 @@ def mixed_rollout(dtype: torch.dtype) -> list[tuple[torch.Tensor, TensorDict, to
     return steps
 
 
-#: sha256 of the live rows of ``mixed_rollout`` recorded with the env before issue 13 item 8
-#: (torch 2.13 CPU, AVX512 kernels): the steps before done are bit-identical to that env
+def _cpu_vendor() -> str:
+    """``vendor_id`` of /proc/cpuinfo (``GenuineIntel``, ``AuthenticAMD``); "" elsewhere."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":")[1].strip() for ln in f if ln.startswith("vendor_id")), "")
+    except OSError:
+        return ""
+
+
+#: sha256 of the live rows of ``mixed_rollout`` with the env before issue 13 item 8 (the parent
+#: of 1591e07), torch 2.13 AVX512 CPU kernels, per CPU vendor: the float64 kernels give other
+#: bits on AMD than on Intel (float32 agrees). Intel: recorded 2026-12-15 (an AMX Xeon); AMD:
+#: the old env run from a worktree of 1591e07^ on an AVX512 EPYC, 2026-12-19.
 RECORDED = {
-    torch.float64: "b4fcffaba6f1748f670df03c531881344167c8ba00f403abc72f127de06c8361",
-    torch.float32: "0b5764893452d4687e494703353f3d5c1da4d4c0677c2cc2b8bab1c76f6bf888",
+    "GenuineIntel": {
+        torch.float64: "b4fcffaba6f1748f670df03c531881344167c8ba00f403abc72f127de06c8361",
+        torch.float32: "0b5764893452d4687e494703353f3d5c1da4d4c0677c2cc2b8bab1c76f6bf888",
+    },
+    "AuthenticAMD": {
+        torch.float64: "eb85f13da0cc5d96989241576b79e2674f914104bd97ba2d15dd6144850b633a",
+        torch.float32: "0b5764893452d4687e494703353f3d5c1da4d4c0677c2cc2b8bab1c76f6bf888",
+    },
 }
 HASHED = (
     "observation",
@@ -232,12 +249,14 @@ HASHED = (
 )
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_steps_before_done_are_bit_identical_to_the_recorded_env(dtype):
+    if _cpu_vendor() not in RECORDED:
+        pytest.skip(f"no hash recorded for a {_cpu_vendor() or 'unknown'} CPU")
     sha = hashlib.sha256()
     for live, nxt, body in mixed_rollout(dtype):
         for key in HASHED:
             sha.update(nxt[key][live].contiguous().numpy().tobytes())
         sha.update(body[live].contiguous().numpy().tobytes())
-    assert sha.hexdigest() == RECORDED[dtype]
+    assert sha.hexdigest() == RECORDED[_cpu_vendor()][dtype]
 
 
 def test_mixed_batch_matches_numpy_twin_before_done_and_is_frozen_after():
