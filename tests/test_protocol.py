@@ -264,6 +264,7 @@ def test_reading_names_the_switch_that_carries_the_gain():
     text = "\n".join(attribution.reading(found, "ood", algos, 2000))
     assert "success +6.0, one seed on a side: no CI (not resolved)" in text
     assert "Gain, all goals" not in text  # no CI to hold the fork's gain against
+    assert "`authors, actor_temperature standard`: the gain changes by -6.0 points, one" in text
 
 
 def test_smoke_attribution_end_to_end(tmp_path):

@@ -253,14 +253,14 @@ def gain_change(rr: RowRuns, base: RowRuns, task: str, algos: list[str], key: st
     return bootstrap_contrast(groups, weights, samples=samples)
 
 
-def _signed(e: Estimate | None, decimals: int = 1) -> str:
-    """``+mean [+low, +high]``; no interval where a side has one seed (a bootstrap of one
-    value is a zero-width interval, not a CI)."""
+def _signed(e: Estimate | None, decimals: int = 1, unit: str = "") -> str:
+    """``+mean [+low, +high]<unit>``; no interval where a side has one seed (a bootstrap of
+    one value is a zero-width interval, not a CI)."""
     if e is None:
         return "missing"
     if e.n < 2:
-        return f"{e.mean:+.{decimals}f}, one seed on a side: no CI"
-    return f"{e.mean:+.{decimals}f} [{e.low:+.{decimals}f}, {e.high:+.{decimals}f}]"
+        return f"{e.mean:+.{decimals}f}{unit}, one seed on a side: no CI"
+    return f"{e.mean:+.{decimals}f} [{e.low:+.{decimals}f}, {e.high:+.{decimals}f}]{unit}"
 
 
 def _has_unseen_half(found: list[RowRuns], task: str, algos: list[str]) -> bool:
@@ -356,7 +356,7 @@ def reading(found: list[RowRuns], task: str, algos: list[str], samples: int) -> 
             _values(rr.by[(task, algos[1])], "success_rate", 100.0),
             _values(base.by[(task, algos[1])], "success_rate", 100.0), samples=samples,
         ) if rr.by[(task, algos[1])].runs and base.by[(task, algos[1])].runs else None  # fmt: skip
-        out.append(f"`{rr.row.label}`: the gain changes by {_signed(change)} points "
+        out.append(f"`{rr.row.label}`: the gain changes by {_signed(change, unit=' points')} "
                    f"({_verdict(change)}); {pen} alone {_signed(own)}.")  # fmt: skip
         resolved = change.n >= 2 and (change.low > 0 or change.high < 0)
         if resolved and rr.row.flipped and rr.row.protocol == "authors" and change.mean < 0:
