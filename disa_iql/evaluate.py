@@ -51,6 +51,16 @@ def episode_metrics(ep: EpisodeBatch, prefix: str = "") -> dict[str, float]:
     }
 
 
+def summary_line(metrics: dict[str, float]) -> str:
+    """The headline of an evaluation in one short line: success (%), with the seen and unseen
+    goals' where there are both, average return and average steps."""
+    line = f"success {100 * metrics['success_rate']:.1f} %"
+    if "seen_success_rate" in metrics and "unseen_success_rate" in metrics:
+        seen, unseen = metrics["seen_success_rate"], metrics["unseen_success_rate"]
+        line += f" (seen {100 * seen:.1f}, unseen {100 * unseen:.1f})"
+    return f"{line}, return {metrics['average_return']:.1f}, steps {metrics['average_steps']:.0f}"
+
+
 def _select(ep: EpisodeBatch, mask: torch.Tensor) -> EpisodeBatch:
     return EpisodeBatch(*(getattr(ep, f)[mask] for f in EpisodeBatch.__dataclass_fields__))
 

@@ -21,7 +21,7 @@ from torchrl.record.loggers.wandb import WandbLogger
 from disa_iql.algorithms import Algorithm, run_tag
 from disa_iql.counts import VisitationCounter
 from disa_iql.data import OfflineDataset, Preprocess
-from disa_iql.evaluate import EvalResult, evaluate_policy, save_evaluation
+from disa_iql.evaluate import EvalResult, evaluate_policy, save_evaluation, summary_line
 from disa_iql.policy import UnitActionPolicy
 from disa_iql.runinfo import MetricsTable, code_version, write_json
 from disa_iql.train.checkpoint import (
@@ -234,5 +234,5 @@ class SeedRun:
         if stacked:
             results["stacked_seeds"] = stacked  # trained in one job with these seeds
         write_json(self.run_dir / "results.json", results)
-        print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in result.metrics.items()))
+        print(f"{name}: {summary_line(result.metrics)} ({self.run_dir / 'results.json'})")
         return results
