@@ -41,6 +41,14 @@ def test_every_algorithm_takes_a_gradient_step(name, loss_type):
     assert kinds == expected
 
 
+@pytest.mark.parametrize("name", list(ALGORITHMS))
+def test_building_an_algorithm_warns_nothing(name, recwarn):
+    """TorchRL's ``convert_to_functional`` warns when a loss class lacks an annotation of a
+    parameter set it registers (BCLoss: ``target_actor_network_params``); ours declare them."""
+    make_algorithm(_cfg(name, **({"num_random": 4} if name == "cql" else {})), 7, 3)
+    assert [str(w.message)[:80] for w in recwarn] == []
+
+
 def test_disa_uses_penalty_config_and_total_steps():
     algo = make_algorithm(_cfg("disa_iql", total_steps=123, penalty={"name": "tv", "c": 2.0}), 7, 3)
     assert algo.loss.total_steps == 123 and algo.loss.penalty.config.c == 2.0

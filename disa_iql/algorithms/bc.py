@@ -1,4 +1,4 @@
-"""Behaviour cloning (TorchRL ``BCLoss``)."""
+"""Behaviour cloning (TorchRL ``BCLoss``, :class:`~disa_iql.losses.bc.AnnotatedBCLoss`)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from torchrl.objectives import BCLoss
-
 from disa_iql.algorithms.base import AlgoConfig, Algorithm, PolicyHead, adam, register_algorithm
+from disa_iql.losses.bc import AnnotatedBCLoss
 from disa_iql.networks import PROBABILISTIC_HEADS, NetworkConfig, make_actor
 
 
@@ -27,7 +26,7 @@ def build_bc(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
     log-likelihood with a probabilistic head."""
     nets = NetworkConfig.of_algo(cfg)
     actor = make_actor(obs_dim, act_dim, nets)
-    loss = BCLoss(actor, loss_function=None if nets.head in PROBABILISTIC_HEADS else "l2")
+    loss = AnnotatedBCLoss(actor, loss_function=None if nets.head in PROBABILISTIC_HEADS else "l2")
     return Algorithm("bc", loss, adam(loss, cfg, "actor"), actor, stackable=True)
 
 
