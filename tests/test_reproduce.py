@@ -93,6 +93,17 @@ def test_reading_states_reproduced_and_not_reproduced_pairs():
     assert "DiSA-IQL -1.0, BC -7.2, IQL -33.3, CQL +30.2" in text
 
 
+def test_one_seed_cells_print_no_interval_and_resolve_nothing():
+    columns = [cell_runs("ood", a, [s]) for a, s in (("bc", 0.91), ("iql", 0.935))]
+    ours = to_markdown(paper_table("ood", columns, samples=2000)).splitlines()[2]
+    assert ours == "| success rate (%), ours | 91.0 | 93.5 |"  # no [91.0, 91.0]
+    text = "\n".join(reading("ood", columns, samples=2000))
+    assert (
+        "IQL above BC (paper 75.8 vs 58.8 %): reproduced (93.5 vs 91.0 %, one seed: no CI" in text
+    )
+    assert "0 of them with separated 95% CIs" in text and "CIs separate" not in text
+
+
 def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):
     assert not existing_dataset(tmp_path / "none", 10, "abc")
     path = tmp_path / "ds"

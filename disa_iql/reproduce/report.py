@@ -152,13 +152,17 @@ def reading(task: str, cells: list[CellRuns], samples: int) -> list[str]:
         for b in paper_order[i + 1 :]:
             ea, eb = ours[a], ours[b]
             wins = ea.mean > eb.mean
-            apart = ea.low > eb.high if wins else eb.low > ea.high
+            one_seed = min(ea.n, eb.n) < 2  # a zero-width interval separates nothing
+            apart = not one_seed and (ea.low > eb.high if wins else eb.low > ea.high)
             pairs += 1
             reproduced += wins
             separated += wins and apart
             values = f"{ea.mean:.1f} vs {eb.mean:.1f} %"
             if ea.mean == eb.mean:
                 verdict = f"**not reproduced**: tied at {ea.mean:.1f} %"
+            elif one_seed:
+                outcome = "reproduced" if wins else "**not reproduced**"
+                verdict = f"{outcome} ({values}, one seed: no CI, not resolved)"
             elif wins:
                 overlap = "overlap: not resolved"
                 verdict = f"reproduced ({values}, CIs {'separate' if apart else overlap})"
@@ -234,14 +238,22 @@ def header(title: str, ctx: ReportContext, cells: list[CellRuns]) -> list[str]:
         f"seeds {list(ctx.seeds)}, "
         f"datasets in `{p['data_dir']}` with {p['episodes']:,} episodes each). {timing}.", "",
         f"Evaluation: {which_goals}, deterministic policy, at most {max_steps} steps, raw env "
-        f"rewards; failures count {max_steps} steps. Ours: mean over {len(ctx.seeds)} seeds "
-        "and the 95% percentile-bootstrap confidence interval of that mean (coarse with few "
-        "seeds: never wider than [min, max] over seeds).", "",
+        f"rewards; failures count {max_steps} steps. {_estimate_text(len(ctx.seeds))}", "",
         *([f"Learner setup (docs/baselines.md): {setup}.", ""] if setup else []),
     ]  # fmt: skip
     if missing:
         lines += ["**Missing runs** (cells marked `missing`): " + "; ".join(missing), ""]
     return lines
+
+
+def _estimate_text(n_seeds: int) -> str:
+    """What the numbers of a report are, for ``n_seeds`` seeds per cell."""
+    if n_seeds < 2:
+        return "Ours: one seed per cell, so no confidence interval."
+    return (
+        f"Ours: mean over {n_seeds} seeds and the 95% percentile-bootstrap confidence interval "
+        "of that mean (coarse with few seeds: never wider than [min, max] over seeds)."
+    )
 
 
 def write_report(out: Path, ctx: ReportContext, by_task: dict[str, list[CellRuns]],

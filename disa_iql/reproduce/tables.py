@@ -65,8 +65,11 @@ def half_table(columns: list[CellRuns], samples: int) -> Table:
 
 
 def format_estimate(e: Estimate | None, decimals: int, latex: bool = False) -> str:
+    """``mean [low, high]``; the mean alone for one seed (its zero-width interval is no CI)."""
     if e is None:
         return "missing"
+    if e.n < 2:
+        return f"{e.mean:.{decimals}f}"
     ci = f"[{e.low:.{decimals}f}, {e.high:.{decimals}f}]"
     if latex:
         return f"{e.mean:.{decimals}f} {{\\scriptsize {ci}}}"
