@@ -144,6 +144,10 @@ class DatasetWriter:
     what is at ``path`` only if it is one of our datasets (``DatasetExistsError`` otherwise).
     """
 
+    #: how the errors of an occupied path tell the user to replace it, or to write elsewhere
+    OVERWRITE_HINT = "pass overwrite=True (Hydra: overwrite=true)"
+    ELSEWHERE_HINT = "write elsewhere (out_dir=..., dataset.name=...)"
+
     def __init__(self, path: str | Path, overwrite: bool = False) -> None:
         self.path = Path(os.path.abspath(path))
         check_dataset_name(self.path.name, key=f"DatasetWriter({str(path)!r}): name")
@@ -166,14 +170,13 @@ class DatasetWriter:
             return
         if not self.overwrite:
             raise DatasetExistsError(
-                f"{self.path} already exists; delete it or pass overwrite=True "
-                "(Hydra: overwrite=true) to replace it"
+                f"{self.path} already exists; delete it or {self.OVERWRITE_HINT} to replace it"
             )
         problem = not_a_dataset(self.path)
         if problem:
             raise DatasetExistsError(
                 f"{self.path}: refusing to overwrite it, it is not a dataset ({problem}); move "
-                "or delete it yourself, or write elsewhere (out_dir=..., dataset.name=...)"
+                f"or delete it yourself, or {self.ELSEWHERE_HINT}"
             )
 
     def __enter__(self) -> DatasetWriter:
