@@ -20,6 +20,7 @@ from disa_iql.reproduce.collect import Cell, CellRuns, Run
 from disa_iql.reproduce.grid import (
     ReproduceError,
     existing_dataset,
+    multirun_jobs,
     training_command,
     training_commands,
 )
@@ -102,6 +103,30 @@ def test_one_seed_cells_print_no_interval_and_resolve_nothing():
         "IQL above BC (paper 75.8 vs 58.8 %): reproduced (93.5 vs 91.0 %, one seed: no CI" in text
     )
     assert "0 of them with separated 95% CIs" in text and "CIs separate" not in text
+
+
+def test_grid_progress_counts_the_jobs_of_every_multirun(monkeypatch, capsys):
+    from disa_iql.reproduce import app
+
+    two_by_two = ["python", "-m", "disa_iql.train", "-m", "algo=bc,iql", "task=in_dist,ood",
+                  "seed=0", "seeds=[0,1,2]", "hydra/launcher=basic"]  # fmt: skip
+    three = ["python", "-m", "disa_iql.train", "-m", "algo=disa_iql", "penalty=count,tv,kl"]
+    assert (multirun_jobs(two_by_two), multirun_jobs(three)) == (4, 3)
+    ran = []
+
+    def fake_run(command):
+        ran.append(command)
+        if command is three:
+            raise ReproduceError("exited with status 1")
+
+    monkeypatch.setattr(app, "run_command", fake_run)
+    app.train_grid([("tables", [two_by_two]), ("ablation", [three])])
+    out = capsys.readouterr().out
+    assert ran == [two_by_two, three]
+    assert "[grid] multirun 1/2 (tables): training jobs 1-4 of 7" in out
+    assert "[grid] multirun 2/2 (ablation): training jobs 5-7 of 7" in out
+    assert "ablation failed: exited with status 1; going on" in out
+    assert "[grid] 1 of 2 multiruns (7 training jobs) ended without error" in out
 
 
 def test_existing_dataset_reuses_a_match_and_refuses_a_foreign_one(tmp_path):

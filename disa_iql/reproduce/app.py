@@ -27,6 +27,7 @@ from disa_iql.reproduce.grid import (
     emulated_bf16,
     ensure_datasets,
     has_algo_precision,
+    multirun_jobs,
     run_command,
     sweep_dir,
     training_commands,
@@ -87,16 +88,39 @@ def warn_emulated_bf16(profile: DictConfig, algos: list[str]) -> None:
               "config)", flush=True)  # fmt: skip
 
 
-def run_jobs(cfg: DictConfig, jobs: list[tuple[str, dict, Path, tuple[str, ...]]]) -> None:
-    """The training multiruns of each ``(label, grid, sweep dir, overrides)`` of a study; a
-    job that fails is reported and the others go on (the report lists what is missing)."""
-    launch = (cfg.profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
-    for label, grid, where, overrides in jobs:
+def train_grid(steps: list[tuple[str, list[list[str]]]]) -> None:
+    """Run each ``(label, training multiruns)`` step in turn, printing the grid's progress
+    (multiruns and jobs done of all); a step that fails is reported and the next goes on (the
+    report lists what is missing)."""
+    sizes = {id(c): multirun_jobs(c) for _, commands in steps for c in commands}
+    total, n_multiruns = sum(sizes.values()), len(sizes)
+    started, finished, jobs_before, t0 = 0, 0, 0, time.perf_counter()
+    for label, commands in steps:
         try:
-            for job in training_commands(*launch, **grid, sweep_path=where, overrides=overrides):
-                run_command(job)
+            for command in commands:
+                started += 1
+                size = sizes[id(command)]
+                jobs = f"training jobs {jobs_before + 1}-{jobs_before + size} of {total}"
+                print(f"[grid] multirun {started}/{n_multiruns} ({label}): {jobs}", flush=True)
+                jobs_before += size
+                run_command(command)
+                finished += 1
         except ReproduceError as error:
-            print(f"{label} failed: {error}; going on")
+            print(f"{label} failed: {error}; going on", flush=True)
+    minutes = (time.perf_counter() - t0) / 60
+    ended = f"{finished} of {n_multiruns} multiruns ({total} training jobs) ended without error"
+    print(f"[grid] {ended} in {minutes:.1f} min", flush=True)
+
+
+def run_jobs(cfg: DictConfig, jobs: list[tuple[str, dict, Path, tuple[str, ...]]]) -> None:
+    """The training multiruns of each ``(label, grid, sweep dir, overrides)`` of a study, as
+    one grid (:func:`train_grid`)."""
+    launch = (cfg.profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+    steps = [
+        (label, training_commands(*launch, **grid, sweep_path=where, overrides=overrides))
+        for label, grid, where, overrides in jobs
+    ]
+    train_grid(steps)
 
 
 def baseline_study(cfg: DictConfig, command: str) -> Path:
@@ -244,13 +268,9 @@ def reproduce(cfg: DictConfig, command: str) -> Path:
         checkpoint = Path(cfg.behavior_checkpoint or SHIPPED_CHECKPOINT).resolve()
         ensure_datasets(profile, checkpoint, tasks)
         t0 = time.perf_counter()
-        try:
-            grid = dict(tasks=tasks, algos=algos, penalties=penalties, seeds=seeds)
-            for job in training_commands(profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs,
-                                         **grid):  # fmt: skip
-                run_command(job)
-        except ReproduceError as error:  # report what finished, then fail
-            print(f"training failed: {error}; writing the report of the finished runs")
+        grid = dict(tasks=tasks, algos=algos, penalties=penalties, seeds=seeds)
+        launch = (profile, cfg.runs_dir, cfg.launcher, cfg.n_jobs)
+        train_grid([("training", training_commands(*launch, **grid))])  # a failure: the report
         write_wall_time(timing_file, command, t0)
 
     grid_timing = json.loads(timing_file.read_text()) if timing_file.exists() else None

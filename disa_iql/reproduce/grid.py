@@ -8,6 +8,7 @@ or launched elsewhere (e.g. with ``hydra/launcher=slurm``) by hand.
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import subprocess
 import sys
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
 from disa_iql.algorithms import ALGORITHMS, algorithm_spec
@@ -223,3 +225,12 @@ def emulated_bf16(profile: ProfileConfig, algos: list[str]) -> list[str]:
         if "bf16" in (last(overrides, "experiment.precision"), algo_precision):
             found.append(algo)
     return found
+
+
+def multirun_jobs(command: list[str]) -> int:
+    """The number of jobs of the training multirun ``command``: the product of the sizes of
+    its sweep overrides (``algo=bc,iql task=in_dist,ood``: 4), read by Hydra's own parser."""
+    start = len(command) - command[::-1].index("-m")  # after the multirun flag, the last -m
+    overrides = OverridesParser.create().parse_overrides(command[start:])
+    sizes = [len(list(o.sweep_string_iterator())) for o in overrides if o.is_sweep_override()]
+    return math.prod(sizes)
