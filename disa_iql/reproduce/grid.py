@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import shlex
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from omegaconf import OmegaConf
 from disa_iql.algorithms import ALGORITHMS, algorithm_spec
 from disa_iql.behavior.checkpoint import WEIGHTS, checkpoint_sha256
 from disa_iql.errors import UserError
+from disa_iql.reproduce.children import run_child
 from disa_iql.reproduce.config import ProfileConfig
 from disa_iql.runinfo import native_cpu_bf16
 
@@ -35,9 +35,10 @@ class ReproduceError(UserError, RuntimeError):
 
 
 def run_command(command: list[str]) -> None:
-    """Run ``command`` (output streamed); a non-zero exit is a ``ReproduceError``."""
+    """Run ``command`` (output streamed; signals forwarded, :func:`run_child`); a non-zero
+    exit is a ``ReproduceError``."""
     print("+ " + shlex.join(command), flush=True)
-    code = subprocess.call(command)
+    code = run_child(command)
     if code != 0:
         raise ReproduceError(f"`{shlex.join(command)}` exited with status {code}")
 
