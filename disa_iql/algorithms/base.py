@@ -137,6 +137,14 @@ class Algorithm:
             return False
         return self.emulate_bf16 or emulates_bf16(next(self.loss.parameters()).device)
 
+    def state_finite(self) -> bool:
+        """Whether every float tensor of the loss module's state (networks, target networks,
+        ``log_alpha``...) is finite: one ``isfinite`` over them all, flattened (a check at log
+        and checkpoint steps, not per step)."""
+        floats = [t.detach().reshape(-1) for t in self.loss.state_dict().values()
+                  if isinstance(t, torch.Tensor) and t.is_floating_point()]  # fmt: skip
+        return bool(torch.cat(floats).isfinite().all()) if floats else True
+
     def _forward(self, batch: TensorDictBase) -> TensorDictBase:
         if self.matmul_dtype is None:
             return self.loss(batch)

@@ -41,7 +41,7 @@ from disa_iql.data.preprocess import Preprocess, observation_norm
 from disa_iql.errors import CheckpointError
 from disa_iql.policy import UnitActionPolicy
 from disa_iql.runinfo import replace_atomically, temporary_path
-from disa_iql.train.config import upgrade_config
+from disa_iql.train.config import dataset_identity, upgrade_config
 
 FORMAT = "disa-iql-train-v2"
 V1_FORMAT = "disa-iql-train-v1"
@@ -67,13 +67,16 @@ class RunMeta:
     action_high: list[float]
     obs_mean: list[float] | None = None  # [obs_dim], needed with preprocess.observation=standardize
     obs_std: list[float] | None = None
+    #: the trained-on data (:func:`~disa_iql.train.config.dataset_identity`); None: unknown
+    #: (a checkpoint from before runs recorded it)
+    dataset: dict[str, Any] | None = None
 
     @classmethod
     def from_dataset(cls, config: dict[str, Any], dataset: Any) -> RunMeta:
         """The metadata of a run of ``config`` on ``dataset`` (an ``OfflineDataset``)."""
         m, s = dataset.metadata, dataset.stats
         return cls(config, m["obs_dim"], m["act_dim"], s.action_low, s.action_high,
-                   s.obs_mean, s.obs_std)  # fmt: skip
+                   s.obs_mean, s.obs_std, dataset_identity(m))  # fmt: skip
 
     @property
     def preprocess(self) -> Preprocess:
@@ -330,10 +333,29 @@ def build_algorithm(meta: RunMeta, device: torch.device) -> Algorithm:
         return make_algorithm(meta.config["algo"], meta.obs_dim, meta.act_dim)
 
 
-def restore(algo: Algorithm, state: dict[str, Any], sampler: torch.Generator) -> None:
-    """Load weights, optimiser and RNG states of ``state`` into a freshly built run."""
-    algo.loss.load_state_dict(state["loss"])
-    algo.optimizer.load_state_dict(state["optimizer"])
+def load_weights(algo: Algorithm, state: dict[str, Any], path: Path, optimizer: bool) -> None:
+    """Load the loss module's weights of ``state`` (read from ``path``) into ``algo`` (and
+    its optimiser state); a CheckpointError when they do not fit the networks its config
+    builds (an edited or foreign checkpoint)."""
+    try:
+        algo.loss.load_state_dict(state["loss"])
+        if optimizer:
+            algo.optimizer.load_state_dict(state["optimizer"])
+    except (RuntimeError, ValueError, KeyError) as error:
+        lines = str(error).strip().splitlines() or [type(error).__name__]
+        detail = next((x.strip() for x in lines[1:] if x.strip()), lines[0])[:160]
+        algo_cfg = state["meta"]["config"]["algo"]
+        raise CheckpointError(
+            f"{path} holds weights that do not fit the networks of its config (algo="
+            f"{algo_cfg['name']}, hidden_sizes={algo_cfg.get('hidden_sizes')}: {detail}); the "
+            "file was edited or is of another run: retrain, or use this run's own checkpoint"
+        ) from None
+
+
+def restore(algo: Algorithm, state: dict[str, Any], sampler: torch.Generator, path: Path) -> None:
+    """Load weights, optimiser and RNG states of ``state`` (read from ``path``) into a
+    freshly built run."""
+    load_weights(algo, state, path, optimizer=True)
     set_rng_state(state["rng"], sampler)
 
 
@@ -354,5 +376,5 @@ def load_policy(path: str | Path, device: torch.device) -> tuple[UnitActionPolic
     state = load_checkpoint(path)
     meta = RunMeta(**state["meta"])
     algo = build_algorithm(meta, device)
-    algo.loss.load_state_dict(state["loss"])
+    load_weights(algo, state, Path(path), optimizer=False)
     return env_policy(algo, meta, device), meta, int(state["step"])

@@ -10,6 +10,8 @@ composition. Importing this module registers the schemas and the ``run_tag`` and
 
 from __future__ import annotations
 
+import hashlib
+import os
 from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -20,7 +22,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 from disa_iql.algorithms import algorithm_spec, run_tag
-from disa_iql.errors import ConfigError
+from disa_iql.errors import ConfigError, reported_errors
 from disa_iql.penalties import PENALTY_REGISTRY, available_penalties
 from disa_iql.plugins import load_plugins
 from disa_iql.runinfo import check_name
@@ -91,7 +93,7 @@ class ExperimentConfig:
         key: AT_LEAST_ONE
         for key in ("steps", "batch_size", "log_interval", "eval_interval", "eval_goals",
                     "final_eval_goals", "eval_max_steps", "checkpoint_interval")
-    } | {"learning_rate": POSITIVE}  # fmt: skip
+    } | {"learning_rate": POSITIVE, "max_loss": POSITIVE}  # fmt: skip
 
     name: str = "default"
     steps: int = 60_000
@@ -108,6 +110,9 @@ class ExperimentConfig:
     learning_rate: float | None = None
     precision: Precision = Precision.fp32  # of the network matmuls in training (Precision)
     fail_at_step: int | None = None  # debug: raise SimulatedFailure right after this step
+    # a logged loss beyond this magnitude stops the run as diverged (non-finite ones always
+    # do): above the recorded runs' largest, 2.6e15 (penalty_scale wasserstein-3, collapsed)
+    max_loss: float = 1e16
 
 
 class ObservationMode(Enum):
@@ -165,11 +170,14 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda | cuda:<index>
     threads: int = 1  # torch intra-op threads (one per job in parallel multiruns)
     resume: bool = True  # continue from the run directory's latest checkpoint
+    #: train from step 0 even where the run directory holds a run of this config trained on
+    #: other data (its checkpoints and results are replaced)
+    retrain: bool = False
 
 
 #: keys that may change between a run and its resumption
-RUNTIME_KEYS = ("logger", "device", "threads", "resume", "seeds", "experiment.progress",
-                "experiment.fail_at_step")  # fmt: skip
+RUNTIME_KEYS = ("logger", "device", "threads", "resume", "retrain", "seeds", "experiment.progress",
+                "experiment.fail_at_step", "experiment.max_loss")  # fmt: skip
 
 
 def seed_run_dirs(output_dir: Path, seed: int, seeds: list[int]) -> list[Path]:
@@ -249,11 +257,35 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     return config
 
 
+#: the longest directory name most file systems allow (bytes)
+NAME_MAX = 255
+
+
+def check_dir_name(key: str, value: object) -> str:
+    """``value`` as one directory of a run or sweep path: a valid name
+    (:func:`~disa_iql.runinfo.check_name`), not ``.`` (the parent's directory itself) and
+    no longer than a file name may be; else a ConfigError."""
+    name = check_name(key, value)
+    if not name.strip("."):
+        raise ConfigError(
+            f"{key}={name!r} is not a valid name: it names the directory above it, so its "
+            f"runs would mix with others'; e.g. {key}=my_{key.rsplit('.', 1)[-1]}"
+        )
+    if len(name.encode()) > NAME_MAX:
+        raise ConfigError(
+            f"{key} is {len(name.encode())} bytes long ({name[:20]}...); a directory name may "
+            f"have at most {NAME_MAX}: choose a shorter {key}"
+        )
+    return name
+
+
 def dir_name(key: str, value: str) -> str:
     """Resolver ``${dir_name:task.name,${task.name}}`` of the run and sweep paths: ``value``
-    if it is a valid directory name (:func:`~disa_iql.runinfo.check_name`), so Hydra never
-    creates a directory outside ``runs/`` or ``multirun/``."""
-    return check_name(key, value)
+    if it is a valid directory name (:func:`check_dir_name`), so Hydra never creates a
+    directory outside ``runs/`` or ``multirun/``. Hydra resolves it before the app runs, so
+    a bad name is reported here, in one line (:func:`~disa_iql.errors.reported_errors`)."""
+    with reported_errors():
+        return check_dir_name(key, value)
 
 
 def apply_experiment_learning_rate(cfg: Any) -> None:
@@ -273,8 +305,14 @@ def resolve_device(name: str) -> torch.device:
         device = torch.device(name)
     except RuntimeError:
         raise ConfigError(f"device={name!r} is not a device; use auto, cpu or cuda") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ConfigError(f"device={name!r} is not supported (training runs on cpu or cuda); "
+                          "use auto, cpu or cuda")  # fmt: skip
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device={name} but no CUDA GPU is available; use device=cpu or auto")
+    if device.type == "cuda" and (device.index or 0) >= (count := torch.cuda.device_count()):
+        raise ConfigError(f"device={name} but this machine has {count} CUDA GPU(s); use "
+                          f"device=cuda:0 .. cuda:{count - 1} or auto")  # fmt: skip
     return device
 
 
@@ -284,18 +322,56 @@ CHECKED_NODES = ("experiment", "algo", "counts")
 NAME_KEYS = ("task.name", "experiment.name", "algo.name", "algo.penalty.name")
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def check_seed(key: str, seed: int) -> None:
+    """A seed torch's generators accept (a 64-bit integer); else a ConfigError."""
+    try:
+        torch.Generator().manual_seed(seed)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"{key}={seed} is not a 64-bit seed; use e.g. {key}=0") from None
+
+
+def check_machine(cfg: Any) -> None:
+    """The settings whose meaning depends on this machine or on each other: the device, the
+    threads against the usable cores, the seeds, the periodic evaluation's goals within the
+    final evaluation's."""
+    resolve_device(cfg.device)
+    cores = usable_cores()
+    if not 1 <= cfg.threads <= cores:
+        raise ConfigError(
+            f"threads={cfg.threads} but this machine lets the run use {cores} CPU core(s); "
+            f"set threads=1..{cores}"
+        )
+    for key, seed in [("seed", cfg.seed), ("counts.seed", cfg.counts.seed),
+                      *((f"seeds[{i}]", s) for i, s in enumerate(cfg.seeds))]:  # fmt: skip
+        check_seed(key, seed)
+    exp = cfg.experiment
+    if exp.eval_goals > exp.final_eval_goals:
+        raise ConfigError(
+            f"experiment.eval_goals={exp.eval_goals} > experiment.final_eval_goals="
+            f"{exp.final_eval_goals}: periodic evaluations use the first goals of the final "
+            "evaluation's set; lower eval_goals or raise final_eval_goals"
+        )
+
+
 def validate(cfg: Any, dataset_root: Path) -> None:
     """Checks that need no data, before any work: every number finite, every value in its
-    schema's range, known device, existing dataset."""
+    schema's range and meaningful on this machine (:func:`check_machine`), every name a
+    directory name, existing dataset."""
     check_finite(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     for key in NAME_KEYS:
         if (value := OmegaConf.select(cfg, key)) is not None:
-            check_name(key, value)
+            check_dir_name(key, value)
     for key in CHECKED_NODES:
         check_node(key, cfg[key])
-    resolve_device(cfg.device)
-    if cfg.threads <= 0:
-        raise ConfigError(f"threads must be positive, got {cfg.threads}")
+    check_machine(cfg)
     if not (dataset_root / "metadata.json").exists():
         raise ConfigError(
             f"task.dataset={cfg.task.dataset!r}: no dataset at {dataset_root}; generate it with "
@@ -321,6 +397,22 @@ def check_dataset_matches(cfg: Any, metadata: dict) -> None:
             f"experiment.batch_size={batch} is larger than dataset {task.dataset!r} "
             f"({size} transitions); set experiment.batch_size<={size} or use a bigger dataset"
         )
+
+
+def dataset_identity(metadata: dict) -> dict[str, Any]:
+    """What identifies a dataset's contents: its size and one SHA-256 over the checksums of
+    its arrays (``metadata.json``), whatever its path."""
+    arrays = metadata["arrays"]
+    listing = "".join(f"{key} {arrays[key]['sha256']}\n" for key in sorted(arrays))
+    return {
+        "n_transitions": int(metadata["n_transitions"]),
+        "sha256": hashlib.sha256(listing.encode()).hexdigest(),
+    }
+
+
+def describe_identity(identity: dict[str, Any]) -> str:
+    """``<n> transitions, sha256 <first 12 hex digits>``."""
+    return f"{identity['n_transitions']} transitions, sha256 {identity['sha256'][:12]}"
 
 
 def register_train_configs() -> None:

@@ -4,23 +4,32 @@ The lock file holds its holder's pid, host and start time (JSON), which a refuse
 writer names. The kernel drops the lock when its process dies, however it dies; a lock file
 that is still there but no longer locked was left by a killed run, and the next run takes it
 over with a message. A clean exit removes the file. On a file system without ``flock`` the run
-goes on with a warning, refused only by a live holder on the same host.
+goes on with a warning, refused only by a live holder on the same host. A ``.lock`` that is a
+directory or a symbolic link (never followed) is refused with a ConfigError.
+
+The holder of the lock is the one writer of the directory, so it removes the temporary files
+that killed writers left (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
+import re
 import socket
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from disa_iql.errors import ConfigError
 
 LOCK_FILE = ".lock"
+#: a writer's temporary file (:func:`disa_iql.runinfo.temporary_path`): <name>.<pid>-<hex>.tmp
+TEMPORARY = re.compile(r"(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp")
 
 
 def _read(fd: int) -> dict[str, Any]:
@@ -64,10 +73,24 @@ class RunLock:
             "or choose another hydra.run.dir"
         )
 
+    def _open(self) -> int:
+        """The lock file opened for writing (created if absent, never through a symbolic
+        link); a ConfigError naming it when it is a directory or a link."""
+        try:
+            return os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as error:
+            if error.errno not in (errno.EISDIR, errno.ELOOP):
+                raise
+            what = "a directory" if error.errno == errno.EISDIR else "a symbolic link"
+            raise ConfigError(
+                f"{self.path} is {what}, not a lock file of a training run; remove it or "
+                "choose another hydra.run.dir"
+            ) from None
+
     def _open_locked(self) -> tuple[int, bool]:
         """An open, locked descriptor of the lock file, and whether ``flock`` works here."""
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -114,6 +137,23 @@ class RunLock:
         self.path.unlink(missing_ok=True)
         os.close(self._fd)  # closing drops the flock
         self._fd = None
+
+    def remove_stale_temporaries(self, directory: Path, names: Iterable[str]) -> list[Path]:
+        """Remove the temporaries of ``names`` (files this writer's kind writes) in
+        ``directory`` that a dead writer left: its pid runs no more on this host (another
+        writer on the directory is refused by the lock, so none is live). The removed paths."""
+        if self._fd is None:
+            raise RuntimeError("remove_stale_temporaries needs the lock held")
+        names, removed = set(names), []
+        for path in directory.glob("*.tmp") if directory.is_dir() else ():
+            match = TEMPORARY.fullmatch(path.name)
+            if not match or match["name"] not in names or not path.is_file():
+                continue
+            pid = int(match["pid"])
+            if pid != os.getpid() and not _alive(pid):
+                path.unlink(missing_ok=True)
+                removed.append(path)
+        return removed
 
     def __enter__(self) -> RunLock:
         return self.acquire()

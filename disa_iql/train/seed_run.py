@@ -23,7 +23,7 @@ from disa_iql.counts import VisitationCounter
 from disa_iql.data import OfflineDataset, Preprocess
 from disa_iql.evaluate import EvalResult, evaluate_policy, save_evaluation, summary_line
 from disa_iql.policy import UnitActionPolicy
-from disa_iql.runinfo import MetricsTable, code_version, write_json
+from disa_iql.runinfo import MetricsTable, code_version, replace_atomically, write_json
 from disa_iql.train.checkpoint import (
     LATEST,
     RunMeta,
@@ -32,8 +32,12 @@ from disa_iql.train.checkpoint import (
     restore,
     save_checkpoint,
 )
-from disa_iql.train.config import MATMUL_DTYPES
+from disa_iql.train.config import MATMUL_DTYPES, dataset_identity
 from disa_iql.train.figures import plot_training_curves
+
+#: the key of ``config.json`` and ``results.json`` holding the dataset's identity
+#: (:func:`~disa_iql.train.config.dataset_identity`); the run's config is the rest
+DATASET_KEY = "dataset_identity"
 
 
 def make_buffer(
@@ -120,10 +124,11 @@ class SeedRun:
         cls, cfg: DictConfig, run_dir: Path, config: dict[str, Any], ds: OfflineDataset,
         device: torch.device, state: dict[str, Any] | None,
     ) -> SeedRun:  # fmt: skip
-        """Write the run's config records and build its algorithm, sampler and buffer."""
+        """Write the run's config records (``config.json`` with the dataset's identity) and
+        build its algorithm, sampler and buffer."""
         run_dir.mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(config, run_dir / "config.yaml")
-        write_json(run_dir / "config.json", config)
+        replace_atomically(run_dir / "config.yaml", lambda tmp: OmegaConf.save(config, tmp))
+        write_json(run_dir / "config.json", {**config, DATASET_KEY: dataset_identity(ds.metadata)})
         write_json(run_dir / "code_version.json", {"code_version": code_version()})
         torch.manual_seed(cfg.seed)
         meta = RunMeta.from_dataset(config, ds)
@@ -157,7 +162,7 @@ class SeedRun:
     def restore(self) -> None:
         """Load the checkpoint ``state`` (weights, optimiser, RNG, metric rows), if any."""
         if self.state is not None:
-            restore(self.algo, self.state, self.sampler)
+            restore(self.algo, self.state, self.sampler, Path(self.state["path"]))
             self.table.rows = list(self.state["metrics"])
             print(f"resuming {self.run_dir} from step {self.start}")
 
@@ -222,6 +227,7 @@ class SeedRun:
             "preprocess": Preprocess.from_config(cfg.preprocess).to_dict(),
             "steps": cfg.experiment.steps,
             "resumed_from": self.start,
+            DATASET_KEY: self.meta.dataset,
             "metrics": result.metrics,
             "final_losses": {k: v for k, v in last_losses.items() if k != "step"},
             "counts": self.count_stats,
