@@ -20,6 +20,7 @@ from disa_iql.data import open_dataset  # noqa: E402
 from disa_iql.data.__main__ import main as data_main  # noqa: E402
 from disa_iql.data.minari_io import (  # noqa: E402
     METADATA_KEY,
+    NO_ENV,
     export_minari,
     import_minari,
     minari_root,
@@ -126,17 +127,26 @@ def test_torchrl_minari_experience_replay_contents(
 
 
 def _foreign(
-    root: Path, dataset_id: str, obs_dim: int, act_dim: int, source=None, truncations=(0, 0, 1)
+    root: Path,
+    dataset_id: str,
+    obs_dim: int,
+    act_dim: int,
+    source=None,
+    truncations=(0, 0, 1),
+    env=None,
 ) -> None:
-    """A Minari dataset without our metadata or infos (as made by another tool); its episodes
-    are ``source``'s (a Minari dataset) or one random 3-step episode of the given sizes."""
+    """A Minari dataset without our metadata or infos (as made by another tool), of the env
+    ``env`` (an id; ``None``: no env spec); its episodes are ``source``'s (a Minari dataset) or
+    one 3-step episode of the given sizes (random observations, goal (0.5, 0))."""
     obs_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
     from minari.data_collector import EpisodeBuffer
 
     if source is None:
         rng = np.random.default_rng(0)
-        episodes = [EpisodeBuffer(observations=rng.normal(size=(4, obs_dim)).astype(np.float32),
+        obs = rng.normal(size=(4, obs_dim)).astype(np.float32)
+        obs[0, :2] = (0.5, 0.0)  # the first observation's (dx, dy): a goal in the annulus
+        episodes = [EpisodeBuffer(observations=obs,
                                   actions=np.zeros((3, act_dim), np.float32),
                                   rewards=rng.normal(size=3), terminations=np.zeros(3, bool),
                                   truncations=np.array(truncations, bool))]  # fmt: skip
@@ -153,7 +163,7 @@ def _foreign(
         ]
     with minari_root(root), pytest.warns(UserWarning):
         minari.create_dataset_from_buffers(
-            dataset_id, episodes, observation_space=obs_space, action_space=act_space
+            dataset_id, episodes, env=env, observation_space=obs_space, action_space=act_space
         )
 
 
@@ -162,7 +172,7 @@ def test_foreign_dataset_without_infos_gets_goals_from_observations(
 ):
     with minari_root(minari_export):
         source = minari.load_dataset(DATASET_ID)
-    _foreign(tmp_path, "other/bare-v0", 11, 5, source)
+    _foreign(tmp_path, "other/bare-v0", 11, 5, source, env="SoftSnake-v0")
     back = import_minari("other/bare-v0", tmp_path / "bare", tmp_path)
     ours = open_dataset(tiny_dataset)
     assert_same_data(ours.data, back.data)  # goal = first (dx, dy); success = terminations
@@ -177,7 +187,7 @@ def test_foreign_dataset_without_infos_gets_goals_from_observations(
 def test_wrong_space_shapes_are_a_dataset_error(tmp_path, obs_dim, act_dim, found, expected):
     _foreign(tmp_path, "other/wrong-v0", obs_dim, act_dim)
     with pytest.raises(DatasetError, match="space has") as err:
-        import_minari("other/wrong-v0", tmp_path / "out", tmp_path)
+        import_minari("other/wrong-v0", tmp_path / "out", tmp_path, env_id=NO_ENV)
     assert found in str(err.value) and expected in str(err.value)
     assert not (tmp_path / "out").exists()
 
@@ -185,9 +195,9 @@ def test_wrong_space_shapes_are_a_dataset_error(tmp_path, obs_dim, act_dim, foun
 def test_episode_flags_of_a_foreign_dataset(tmp_path):
     _foreign(tmp_path, "other/early-v0", 11, 5, truncations=(0, 1, 0))
     with pytest.raises(DatasetError, match="episode 0: ends at step 1 before its last step 2"):
-        import_minari("other/early-v0", tmp_path / "early", tmp_path)
+        import_minari("other/early-v0", tmp_path / "early", tmp_path, env_id=NO_ENV)
     _foreign(tmp_path, "other/cut-v0", 11, 5, truncations=(0, 0, 0))
-    data = import_minari("other/cut-v0", tmp_path / "cut", tmp_path).data
+    data = import_minari("other/cut-v0", tmp_path / "cut", tmp_path, env_id=NO_ENV).data
     assert data.get(("next", "truncated"))[:, 0].tolist() == [False, False, True]  # cut: truncated
 
 

@@ -4,9 +4,9 @@ Order: ``metadata.json`` (present, a JSON object, complete, right format, sizes 
 normalisation statistics consistent with the env) -> array files (every key listed with the
 expected shape and dtype, file inside the dataset directory and of the exact size
 ``prod(shape) * itemsize``, tensordict's ``meta.json`` in agreement, SHA-256 unchanged) ->
-contents (finite floats, rewards within the recorded range, episode boundaries). File sizes
-are checked before anything is memory-mapped: ``TensorDict.load_memmap`` would silently
-extend a truncated file with zeros.
+contents (finite floats, actions and rewards within the recorded ranges, episode boundaries).
+File sizes are checked before anything is memory-mapped: ``TensorDict.load_memmap`` would
+silently extend a truncated file with zeros.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import torch
@@ -41,6 +41,8 @@ DATASET_FILES = frozenset(
     {METADATA_FILE, "meta.json", "next/meta.json", *(f"{key_name(k)}.memmap" for k in KEYS)}
 )
 DATASET_DIRS = frozenset({"next"})
+#: slack of the action bounds check (actions mapped back to env units are rounded)
+ACTION_SLACK = 1e-6
 
 
 def sha256_file(path: Path, block: int = 1 << 22) -> str:
@@ -229,9 +231,30 @@ def _check_tensordict_meta(file: Path, leaf: str, shape: list[int], dtype: str) 
         )
 
 
+def actions_outside(
+    action: torch.Tensor, low: Sequence[float] | torch.Tensor, high: Sequence[float] | torch.Tensor
+) -> str | None:
+    """Why ``action`` [N, act_dim] is not within ``[low, high]`` in every dimension
+    (``ACTION_SLACK`` of slack), or ``None``: a min / max over the rows, cheap on every open."""
+    low, high = (torch.as_tensor(b, dtype=torch.float64) for b in (low, high))
+    smallest, largest = action.amin(0).double(), action.amax(0).double()
+    if bool((smallest >= low - ACTION_SLACK).all() and (largest <= high + ACTION_SLACK).all()):
+        return None
+    a = action.double()
+    row = _first(((a < low - ACTION_SLACK) | (a > high + ACTION_SLACK)).any(-1))
+
+    def rounded(x: torch.Tensor) -> list[float]:
+        return [round(v, 4) for v in x.tolist()]
+
+    return (
+        f"actions from {rounded(smallest)} to {rounded(largest)} (per dimension) leave the "
+        f"bounds {rounded(low)} to {rounded(high)} (first at row {row})"
+    )
+
+
 def check_contents(path: Path, data: TensorDictBase, meta: dict) -> None:
-    """Finite floats; rewards in the recorded range; episodes contiguous, steps 0..L-1, done
-    exactly on each last step."""
+    """Finite floats; actions within the recorded bounds and rewards in the recorded range;
+    episodes contiguous, steps 0..L-1, done exactly on each last step."""
     arrays = meta["arrays"]
 
     def fail(name: str, problem: str) -> DatasetError:
@@ -243,7 +266,12 @@ def check_contents(path: Path, data: TensorDictBase, meta: dict) -> None:
             if bool(bad.any()):
                 row = int(bad.reshape(len(data), -1).any(-1).nonzero()[0])
                 raise fail(key_name(field.key), f"NaN or inf (first at row {row})")
-    reward, norm = data.get(("next", "reward")), meta["normalization"]
+    norm = meta["normalization"]
+    problem = actions_outside(data.get("action"), norm["action_low"], norm["action_high"])
+    if problem:
+        bounds = f"normalization.action_low / action_high of {METADATA_FILE}"
+        raise fail("action", f"{problem}, the {bounds}")
+    reward = data.get(("next", "reward"))
     if float(reward.min()) < norm["reward_min"] or float(reward.max()) > norm["reward_max"]:
         raise fail(
             "next/reward",
