@@ -4,9 +4,14 @@ that must be one line."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import hydra
@@ -84,3 +89,107 @@ def test_a_sweep_whose_jobs_all_fail_replaces_the_previous_summary(tmp_path, mon
         ("job1_seed1", "failed"),
     ]
     assert "| ok |" not in (sweep / "summary.md").read_text()
+
+
+# -- 6: the reproduction's children on signals ----------------------------------------------
+
+#: a child of the reproduction standing for a training run: on SIGINT / SIGTERM it takes a
+#: moment to checkpoint (writes ``checkpointed``) and exits with 128 + signal
+TRAINING_CHILD = """
+import os, signal, sys, time
+from pathlib import Path
+caught = []
+for s in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(s, lambda n, f: caught.append(n))
+Path(sys.argv[1], "child.pid").write_text(str(os.getpid()))
+while not caught:
+    time.sleep(0.05)
+time.sleep(0.5)
+Path(sys.argv[1], "checkpointed").write_text(str(caught[0]))
+sys.exit(128 + caught[0])
+"""
+#: the reproduction's step: ``run_command`` of the training child
+PARENT = "import sys; from disa_iql.reproduce.grid import run_command; run_command(sys.argv[1:])"
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _start_parent(tmp_path: Path) -> tuple[subprocess.Popen, int]:
+    """The reproduction's step running the training child; returns it and the child's pid."""
+    command = [sys.executable, "-c", PARENT, sys.executable, "-c", TRAINING_CHILD, str(tmp_path)]
+    with (tmp_path / "output").open("w") as out:  # a file: an orphan keeps no pipe open
+        parent = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "child.pid").exists():
+        assert parent.poll() is None and time.monotonic() < deadline, _output(tmp_path)
+        time.sleep(0.05)
+    return parent, int((tmp_path / "child.pid").read_text())
+
+
+def _output(tmp_path: Path) -> str:
+    return (tmp_path / "output").read_text()
+
+
+def _end(*pids: int) -> None:
+    """SIGKILL what a failed check left running."""
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize(
+    "sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)]
+)
+def test_a_signal_to_the_reproduction_stops_its_child_and_waits_for_it(tmp_path, sig):
+    parent, child = _start_parent(tmp_path)
+    try:
+        parent.send_signal(sig)
+        parent.wait(timeout=60)
+        assert not _alive(child), "the child outlived the reproduction"
+        assert (tmp_path / "checkpointed").exists(), "the reproduction did not wait for it"
+        assert parent.returncode == 128 + sig, _output(tmp_path)
+        assert f"signal {int(sig)}: reproduction stopped" in _output(tmp_path)
+    finally:
+        _end(parent.pid, child)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
+def test_the_child_of_a_killed_reproduction_stops_on_its_own(tmp_path):
+    parent, child = _start_parent(tmp_path)
+    try:
+        parent.kill()
+        parent.wait(timeout=60)
+        deadline = time.monotonic() + 30
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(child), "the child of a SIGKILLed reproduction went on"
+        assert (tmp_path / "checkpointed").read_text() == str(int(signal.SIGINT))
+    finally:
+        _end(child)
+
+
+def test_a_surviving_training_group_is_named_before_training_again(tmp_path):
+    from disa_iql.reproduce.children import GROUP_FILE, SurvivorError, run_child
+
+    survivor = subprocess.Popen(["sleep", "60"], start_new_session=True)
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / GROUP_FILE).write_text(json.dumps({"group": survivor.pid, "command": "train -m"}))
+    try:
+        command = [sys.executable, "-c", "pass", f"hydra.sweep.dir={sweep}"]
+        with pytest.raises(SurvivorError, match=f"process group {survivor.pid} .*kill -TERM"):
+            run_child(command)
+        survivor.kill()
+        survivor.wait()
+        assert run_child(command) == 0  # the group is gone: its record is deleted
+        assert list(sweep.iterdir()) == []
+    finally:
+        survivor.kill()
+        survivor.wait()
