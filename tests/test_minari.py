@@ -25,6 +25,7 @@ from disa_iql.data.minari_io import (  # noqa: E402
     import_minari,
     minari_root,
 )
+from disa_iql.data.writer import partial_dirs  # noqa: E402
 from disa_iql.errors import DatasetError  # noqa: E402
 
 DATASET_ID = "soft-snake/tiny-v0"
@@ -110,20 +111,42 @@ def test_torchrl_minari_experience_replay_reads_the_export_offline(
     assert rb.sample().batch_size == (8,)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="torchrl 0.14.1 MinariExperienceReplay fills its arrays in memory, then calls "
-    "memmap_like (shapes, not contents): every array it returns is zeros",
-)
-def test_torchrl_minari_experience_replay_contents(
-    tiny_dataset, minari_export, tmp_path, monkeypatch
-):
-    theirs = _torchrl_replay(minari_export, tmp_path, monkeypatch)[:]
+def assert_torchrl_reads_our_values(theirs, tiny_dataset) -> None:
+    """``theirs`` (MinariExperienceReplay's rows of our export) holds our dataset's values."""
     ours = open_dataset(tiny_dataset).data
     for key in TORCHRL_KEYS:
         assert torch.equal(theirs.get(key), ours.get(key)), key
     assert torch.equal(theirs.get(("info", "goal")), ours.get("goal"))
     assert torch.equal(theirs.get(("next", "info", "success")), ours.get(("next", "success"))[:, 0])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="TorchRL 0.14.1's bug, not our export's: torchrl/data/datasets/minari_data.py line "
+    "470, `td_data = td_data.memmap_like(self.data_path_root)`, replaces the arrays it has just "
+    "filled in memory by memory maps of their shapes, not contents: every value is zero, for any "
+    "Minari dataset (docs/torchrl_minari_zeros.py reproduces it on Pendulum-v1)",
+)
+def test_torchrl_minari_experience_replay_contents(
+    tiny_dataset, minari_export, tmp_path, monkeypatch
+):
+    assert_torchrl_reads_our_values(_torchrl_replay(minari_export, tmp_path, monkeypatch)[:],
+                                    tiny_dataset)  # fmt: skip
+
+
+def test_torchrl_reads_our_values_once_its_line_470_copies(
+    tiny_dataset, minari_export, tmp_path, monkeypatch
+):
+    """With ``memmap`` (which copies) in place of that ``memmap_like``, TorchRL's reader
+    returns our export's true values: the zeros are its bug alone."""
+    from tensordict import TensorDict
+
+    monkeypatch.setattr(
+        TensorDict, "memmap_like", lambda self, prefix=None, *args, **kwargs: self.memmap(prefix)
+    )
+    theirs = _torchrl_replay(minari_export, tmp_path, monkeypatch)[:]
+    monkeypatch.undo()
+    assert_torchrl_reads_our_values(theirs, tiny_dataset)
 
 
 def _foreign(
@@ -269,7 +292,8 @@ def test_a_signal_stops_export_and_import_and_deletes_the_partial_write(
         with minari_root(root):
             from minari.storage import get_dataset_path
 
-            assert not get_dataset_path("soft-snake/stopped-v0").exists()
+            path = get_dataset_path("soft-snake/stopped-v0")
+        assert not path.exists() and partial_dirs(path) == []  # nor its staging directory
         err = capsys.readouterr().err
         assert err.count(f"signal {int(sig)}: conversion stopped, its partial write deleted") == 2
         assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN  # the caller's handler is back
