@@ -11,9 +11,9 @@ USAGE = """usage:
       e.g. dataset=ood behavior_source=scripted dataset.n_episodes=500 out_dir=data
            --multirun dataset=in_dist,ood               both datasets
   python -m disa_iql.data info PATH [--png FILE]         validate and summarise a dataset
-  python -m disa_iql.data export-minari PATH --id ID [--root DIR]
+  python -m disa_iql.data export-minari PATH --id ID [--root DIR] [--overwrite]
                                                          write a Minari dataset (.[minari])
-  python -m disa_iql.data import-minari ID --out DIR [--root DIR] [--overwrite]
+  python -m disa_iql.data import-minari ID --out DIR [--root DIR] [--overwrite] [--env-id ID]
                                                          Minari dataset -> our format
 An expected error prints one line `error: ...` (exit status 2); --debug shows the traceback."""
 
