@@ -216,8 +216,19 @@ def test_a_broken_export_is_reported_and_replaced_with_overwrite(
     assert partial_dirs(path) == []
 
 
+#: what h5py raises when a flush meets a full disk (h5py 3.16 on a full tmpfs, shortened)
+H5PY_DISK_FULL = RuntimeError(
+    "Disable slist on flush dest failure failed (file write failed: time = Mon Dec 21 14:04:49 "
+    "2026\n, filename = '/x/main_data.hdf5', file descriptor = 4, errno = 28, error message = "
+    "'No space left on device', buf = 0x56240e532dc0, total write size = 13536)"
+)
+
+
+@pytest.mark.parametrize(
+    "error", [OSError(errno.ENOSPC, "No space left on device"), H5PY_DISK_FULL], ids=["os", "h5py"]
+)
 def test_disk_full_during_export_is_one_line_and_publishes_nothing(
-    tiny_dataset, tmp_path, capsys, monkeypatch
+    tiny_dataset, tmp_path, capsys, monkeypatch, error
 ):
     """ENOSPC while Minari writes the episodes: one line, nothing at the dataset's path, no
     staging left, and the id stays free."""
@@ -227,7 +238,7 @@ def test_disk_full_during_export_is_one_line_and_publishes_nothing(
     def filling(data, stop):
         for index, episode in enumerate(real(data, stop)):
             if index == 10:
-                raise OSError(errno.ENOSPC, "No space left on device")
+                raise error
             yield episode
 
     monkeypatch.setattr(minari_io, "_episode_buffers", filling)
@@ -235,7 +246,8 @@ def test_disk_full_during_export_is_one_line_and_publishes_nothing(
     err = one_line_error(
         ["export-minari", str(tiny_dataset), "--id", DATASET_ID, "--root", str(root)], capsys
     )
-    assert "disk full while exporting" in err and "nothing was published" in err
+    assert "disk full (no space left on the device) while exporting" in err
+    assert "nothing was published" in err
     path = dataset_path(root, DATASET_ID)
     assert not path.exists() and partial_dirs(path) == [] and listed(root) == []
 

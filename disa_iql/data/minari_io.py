@@ -233,13 +233,12 @@ class _ExportWriter(DatasetWriter):
         return self.path
 
 
-def _disk_full(err: OSError) -> bool:
-    """Whether ``err`` reports a full disk or quota (h5py names the errno in its message)."""
+def _disk_full(err: OSError | RuntimeError) -> bool:
+    """Whether ``err`` reports a full disk or quota: an ``OSError`` of that errno, or h5py's
+    ``RuntimeError`` / ``OSError`` naming it in its message (``errno = 28, ...``)."""
     codes = (errno.ENOSPC, errno.EDQUOT)
     text = str(err)
-    return (
-        err.errno in codes or "No space left" in text or any(f"errno = {c}," in text for c in codes)
-    )
+    return getattr(err, "errno", None) in codes or any(f"errno = {c}," in text for c in codes)
 
 
 def _create_arguments(ds: OfflineDataset) -> dict[str, Any]:
@@ -311,12 +310,13 @@ def export_minari(
                 with minari_root(writer.root):
                     _write_export(minari, ds, dataset_id)
                 writer.publish_export()
-            except OSError as err:
+            except (OSError, RuntimeError) as err:  # h5py: RuntimeError when a flush fails
                 if not _disk_full(err):
                     raise
                 raise DatasetError(
-                    f"{base}: disk full while exporting the Minari dataset {dataset_id!r} "
-                    f"({err}); nothing was published: free some space and export again"
+                    f"{base}: disk full (no space left on the device) while exporting the Minari "
+                    f"dataset {dataset_id!r}; nothing was published: free some space and export "
+                    "again (--debug shows the writer's error)"
                 ) from None
     return path
 
