@@ -317,7 +317,7 @@ def export_minari(
                     f"{base}: disk full (no space left on the device) while exporting the Minari "
                     f"dataset {dataset_id!r}; nothing was published: free some space and export "
                     "again (--debug shows the writer's error)"
-                ) from None
+                ) from err
     return path
 
 
@@ -394,9 +394,9 @@ def check_spaces(dataset_id: str, observation_space: Any, action_space: Any, mod
 def _check_episode(
     where: str, act: np.ndarray, obs: np.ndarray, goal: np.ndarray, from_infos: bool, env: dict
 ) -> None:
-    """The actions [T, act] lie within ``env``'s bounds and the goal [T, 2] in its goal region;
-    a goal from infos holds still and agrees with the first observation (dx, dy = goal - COM,
-    the COM starts at the origin); else ``DatasetError``."""
+    """The actions [T, act] lie within ``env``'s bounds and the goal (rows [n, 2]) in its goal
+    region; a goal from infos holds still and agrees with the first observation (dx, dy =
+    goal - COM, the COM starts at the origin); else ``DatasetError``."""
     mode = env["action_mode"]
     problem = actions_outside(torch.as_tensor(act), *action_bounds(mode))
     if problem:
