@@ -9,6 +9,9 @@ without an edit to this package. Two ways to name them (``docs/extending.md``):
   every job of a multirun and by the reproduction's training jobs;
 * an installed package's entry points in the group ``disa_iql.plugins``
   (``[project.entry-points."disa_iql.plugins"] my_zoo = "my_zoo.algos"``).
+
+Both import arbitrary code with the user's rights: whoever can set the environment variable,
+or install a package into the environment, runs code in every app (``docs/extending.md``).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import importlib
 import os
 from importlib.metadata import entry_points
 
-from disa_iql.errors import ConfigError
+from disa_iql.errors import ConfigError, reported_errors
 
 ENV_VAR = "DISA_IQL_PLUGINS"
 ENTRY_POINT_GROUP = "disa_iql.plugins"
@@ -29,7 +32,7 @@ def plugin_modules() -> list[str]:
     return named + [ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)]
 
 
-def load_plugins() -> list[str]:
+def import_plugins() -> list[str]:
     """Import every plugin module (once; Python caches imports); returns their names. A
     module that cannot be imported is a ConfigError naming it and where it was named."""
     names = plugin_modules()
@@ -43,3 +46,12 @@ def load_plugins() -> list[str]:
                 "the name"
             ) from error
     return names
+
+
+def load_plugins() -> list[str]:
+    """:func:`import_plugins` as the apps call it, while their modules are imported (before
+    any error reporter of theirs runs): a module that cannot be imported is reported as
+    every expected error is (one line ``error: ...``, exit status 2;
+    ``HYDRA_FULL_ERROR=1`` re-raises the ConfigError with its traceback)."""
+    with reported_errors():
+        return import_plugins()

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from envs.errors import EnvInputError
 from envs.goals import RADIUS_RANGE
 from envs.soft_snake import OBS_DIMS, SoftSnakeEnv
 
@@ -67,8 +68,7 @@ class SoftSnakeGymEnv(gym.Env):
             self.env.set_seed(seed)
         reset_td = None
         if options and "goal" in options:
-            goal = torch.as_tensor(options["goal"], dtype=self.env.float_dtype).reshape(1, 2)
-            reset_td = TensorDict({"goal": goal}, batch_size=[1])
+            reset_td = TensorDict({"goal": self._goal_tensor(options["goal"])}, batch_size=[1])
         self._td = self.env.reset(reset_td)
         self._path = [self._td["com"][0].numpy().copy()]
         return self._obs(self._td), self._info(self._td)
@@ -111,6 +111,23 @@ class SoftSnakeGymEnv(gym.Env):
         )
         ax.set_aspect("equal")
         return figure_to_rgb(fig)
+
+    def _goal_tensor(self, goal: Any) -> torch.Tensor:
+        """``options["goal"]`` as a [1, 2] tensor; an ``EnvInputError`` unless it is one
+        real (x, y) pair (shape (2,) or (1, 2))."""
+        try:
+            array = np.asarray(goal, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise EnvInputError(
+                f'reset(options={{"goal": ...}}) must be an (x, y) pair of numbers in metres, '
+                f"shape (2,), got {goal!r}"
+            ) from None
+        if array.shape not in ((2,), (1, 2)):
+            raise EnvInputError(
+                f'reset(options={{"goal": ...}}) must be an (x, y) pair in metres, shape (2,), '
+                f"got shape {array.shape}: {goal!r}"
+            )
+        return torch.as_tensor(array, dtype=self.env.float_dtype).reshape(1, 2)
 
     @staticmethod
     def _obs(td: TensorDict) -> np.ndarray:

@@ -96,7 +96,7 @@ def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_p
 
 def test_plugins_come_from_the_variable_and_from_entry_points(tmp_path, monkeypatch):
     from disa_iql.errors import ConfigError
-    from disa_iql.plugins import load_plugins, plugin_modules
+    from disa_iql.plugins import import_plugins, load_plugins, plugin_modules
 
     dist = tmp_path / "my_zoo_plugin-0.1.dist-info"
     dist.mkdir()
@@ -110,4 +110,4 @@ def test_plugins_come_from_the_variable_and_from_entry_points(tmp_path, monkeypa
     assert sys.modules["my_zoo_entry_point"].LOADED
     monkeypatch.setenv("DISA_IQL_PLUGINS", "no_such_zoo_module")
     with pytest.raises(ConfigError, match="'no_such_zoo_module'.*PYTHONPATH"):
-        load_plugins()
+        import_plugins()

@@ -193,3 +193,72 @@ def test_a_surviving_training_group_is_named_before_training_again(tmp_path):
     finally:
         survivor.kill()
         survivor.wait()
+
+
+# -- 7: dataset generation on a full disk ----------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    """A 256 KiB tmpfs at ``tmp_path / "disk"`` (skips where mounting is not permitted)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)],
+                           capture_output=True, text=True)  # fmt: skip
+    if mount.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here (needs root): {mount.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+@pytest.mark.slow  # a generation subprocess
+def test_generation_on_a_full_disk_is_one_line_and_leaves_nothing(small_disk, tmp_path):
+    command = [sys.executable, "-m", "disa_iql.data", "generate", "behavior_source=scripted",
+               "dataset.n_episodes=200", "dataset.max_steps=20", "num_envs=8", "progress=false",
+               f"out_dir={small_disk}", f"hydra.run.dir={tmp_path / 'log'}"]  # fmt: skip
+    proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-3000:]  # not 135 (SIGBUS)
+    assert proc.stderr.startswith(f"error: cannot write the dataset {small_disk / 'in_dist'}: ")
+    assert "No space left on device" in proc.stderr and len(proc.stderr.splitlines()) == 1
+    assert list(small_disk.iterdir()) == []  # neither the dataset nor its partial write
+
+
+# -- 9: user errors are one line -------------------------------------------------------------
+
+
+def test_a_plugin_module_that_does_not_exist_is_one_line(monkeypatch, capsys):
+    from disa_iql.plugins import load_plugins
+
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    monkeypatch.setenv("DISA_IQL_PLUGINS", "no_such_zoo_module")
+    with pytest.raises(SystemExit) as stopped:
+        load_plugins()  # as the apps call it, while their modules are imported
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: plugin module 'no_such_zoo_module' (from DISA_IQL_PLUGINS")
+    assert len(err.splitlines()) == 1 and "PYTHONPATH" in err
+
+
+@pytest.mark.slow  # a training app subprocess
+def test_a_missing_plugin_stops_the_training_app_in_one_line(tmp_path):
+    env = {**os.environ, "DISA_IQL_PLUGINS": "no_such_zoo_module", "HYDRA_FULL_ERROR": "0"}
+    proc = subprocess.run([sys.executable, "-m", "disa_iql.train"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert proc.stderr.startswith("error: plugin module 'no_such_zoo_module'")
+
+
+@pytest.mark.parametrize("goal", [[0.5], [[0.5, 0.1, 0.2]], "ab", [[0.4], [0.3]]])
+def test_a_gymnasium_goal_of_the_wrong_shape_names_the_expected_one(goal):
+    from envs.errors import EnvInputError
+    from envs.gym_wrapper import SoftSnakeGymEnv
+
+    env = SoftSnakeGymEnv()
+    with pytest.raises(EnvInputError, match=r"an \(x, y\) pair .*in metres, shape \(2,\), got"):
+        env.reset(options={"goal": goal})
+    obs, info = env.reset(options={"goal": (0.4, 0.3)})  # the right shape still works
+    assert info["goal"].tolist() == pytest.approx([0.4, 0.3]) and obs.shape == (
+        env.observation_space.shape
+    )
