@@ -140,7 +140,7 @@ def test_a_nan_loss_stops_training_before_any_checkpoint(tiny_dataset, tmp_path)
         run(short(tiny_dataset, "experiment.learning_rate=1e10", algo="iql"), run_dir)
     message = one_line(info.value)
     assert "in_dist_iql_seed0 diverged at step 10: loss_" in message and "= nan" in message
-    assert "actor lr 1e+10" in message and "experiment.learning_rate" in message
+    assert "learning rates actor 1e+10" in message and "experiment.learning_rate" in message
     assert all(_finite(p) for p in (run_dir / "checkpoints").glob("*.pt"))
     assert not (run_dir / "results.json").exists()
 
@@ -154,7 +154,8 @@ def test_a_loss_beyond_the_bound_keeps_the_last_good_checkpoint(tiny_dataset, tm
     with pytest.raises(Diverged) as info:  # max_loss is a runtime key: the same run resumes
         run(short(tiny_dataset, "experiment.max_loss=1e-9"), run_dir)
     message = one_line(info.value)
-    assert "diverged at step 30: loss_bc = " in message and "max_loss=1e-09" in message
+    assert "diverged at step 30: loss_bc = " in message
+    assert "is beyond experiment.max_loss=1e-09" in message
     assert "last checkpoint (step 20) is kept" in message
     assert latest.read_bytes() == before  # nothing of step 30 was written
     assert all(row["step"] <= 20 for row in read_json(run_dir / "metrics.json"))
@@ -195,7 +196,8 @@ def test_temporaries_of_dead_writers_are_removed_at_start(tiny_dataset, tmp_path
     try:
         stale = [_temporary_of(run_dir / "checkpoints" / name, dead)
                  for name in (LATEST, f"{LATEST}.sha256", f"{PREVIOUS}.sha256")]  # fmt: skip
-        stale.append(_temporary_of(run_dir / "metrics.csv", dead))
+        stale += [_temporary_of(run_dir / "metrics.csv", dead),
+                  _temporary_of(run_dir / "eval" / "metrics.json", dead)]  # fmt: skip
         kept = [_temporary_of(run_dir / "checkpoints" / LATEST, live.pid),  # a live writer's
                 _temporary_of(run_dir / "notes.txt", dead)]  # not an app's file  # fmt: skip
         capsys.readouterr()
@@ -203,7 +205,7 @@ def test_temporaries_of_dead_writers_are_removed_at_start(tiny_dataset, tmp_path
     finally:
         live.kill()
         live.wait()
-    assert "removed 4 temporary file(s) of killed runs" in capsys.readouterr().out
+    assert "removed 5 temporary file(s) of killed runs" in capsys.readouterr().out
     assert not any(p.exists() for p in stale)
     assert all(p.exists() for p in kept)
 
@@ -252,13 +254,15 @@ def test_a_checkpoint_whose_weights_disagree_with_its_config(tiny_dataset, tmp_p
     one_line(info.value)
 
 
-def _fail_writes(monkeypatch, module, name: str, when) -> None:
-    """Make ``module.name(path, ...)`` raise ENOSPC where ``when(path)``."""
+def _fail_writes(monkeypatch, module, name: str, when, code: int = errno.ENOSPC) -> None:
+    """Make ``module.name(path, ...)`` raise ``OSError(code)`` where ``when(path)`` (a
+    permission error names the file, as ``open`` does; a full disk at ``write`` none)."""
     original = getattr(module, name)
 
     def failing(path, *args, **kwargs):
         if when(Path(path)):
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            filename = str(path) if code == errno.EACCES else None
+            raise OSError(code, os.strerror(code), filename)
         return original(path, *args, **kwargs)
 
     monkeypatch.setattr(module, name, failing)
@@ -280,9 +284,11 @@ def test_a_full_disk_at_a_checkpoint_is_one_line_and_keeps_both(tiny_dataset, tm
     assert not list(ckpts.glob("*.tmp"))
 
 
-def test_a_full_disk_at_the_results_is_one_line(tiny_dataset, tmp_path, monkeypatch):
-    _fail_writes(monkeypatch, seed_run, "write_json", lambda p: p.name == "results.json")
-    with pytest.raises(UserError, match="No space left on device") as info:
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES])
+def test_a_full_disk_at_the_results_is_one_line(tiny_dataset, tmp_path, monkeypatch, code):
+    when = lambda p: p.name == "results.json"  # noqa: E731
+    _fail_writes(monkeypatch, seed_run, "write_json", when, code)
+    with pytest.raises(UserError, match=os.strerror(code)) as info:
         run(short(tiny_dataset), tmp_path)
     one_line(info.value)
     assert load_checkpoint(tmp_path / "checkpoints" / LATEST)["step"] == 40

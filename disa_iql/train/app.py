@@ -80,8 +80,11 @@ RUN_FILES = ("config.yaml", "config.json", "code_version.json", "metrics.csv", "
 CHECKPOINT_FILES = tuple(n + s for n in (LATEST, PREVIOUS) for s in ("", CHECKSUM_SUFFIX))
 #: the directories the app writes into (what is inside them is checked for links too)
 RUN_SUBDIRS = ("checkpoints", "eval")
-#: the error numbers of a file system that cannot take the run's writes
-DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
+#: the files written atomically (through temporaries) in the run directory and its subdirs
+ATOMIC_FILES = {".": RUN_FILES, "checkpoints": CHECKPOINT_FILES, "eval": ("metrics.json",)}
+#: the error numbers of a file system that cannot take a write, and of a forbidden file
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+PERMISSION_ERRNOS = frozenset({errno.EACCES, errno.EPERM})
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -240,13 +243,16 @@ def check_run_dir(run_dir: Path) -> None:
 
 @contextmanager
 def reported_disk_errors(run_dirs: list[Path]) -> Iterator[None]:
-    """Turn a full disk, a quota or a read-only or forbidden run directory (an ``OSError``
-    of :data:`DISK_ERRNOS`) into a UserError naming the run directories; checkpoints are
-    written beside their previous ones and renamed, so latest.pt / previous.pt stay intact."""
+    """Turn a full disk, a quota or a read-only file system (an ``OSError`` of
+    :data:`DISK_ERRNOS`), or a forbidden file in a run directory, into a UserError naming the
+    run directories; checkpoints are written beside their previous ones and renamed, so
+    latest.pt / previous.pt stay intact."""
     try:
         yield
     except OSError as error:
-        if error.errno not in DISK_ERRNOS:
+        file = Path(error.filename).absolute() if isinstance(error.filename, str) else None
+        ours = file is not None and any(file.is_relative_to(d.absolute()) for d in run_dirs)
+        if not (error.errno in DISK_ERRNOS or (error.errno in PERMISSION_ERRNOS and ours)):
             raise
         where = f" ({error.filename})" if error.filename else ""
         dirs = ", ".join(str(d) for d in run_dirs)
@@ -259,9 +265,9 @@ def reported_disk_errors(run_dirs: list[Path]) -> Iterator[None]:
 
 def remove_stale_temporaries(lock: RunLock, run_dir: Path) -> None:
     """Remove the temporaries that killed writers left in ``run_dir`` (``lock``: its lock,
-    held), with a note of what was freed."""
-    removed = lock.remove_stale_temporaries(run_dir, RUN_FILES)
-    removed += lock.remove_stale_temporaries(run_dir / "checkpoints", CHECKPOINT_FILES)
+    held), with a note of how many."""
+    removed = [path for sub, names in ATOMIC_FILES.items()
+               for path in lock.remove_stale_temporaries(run_dir / sub, names)]  # fmt: skip
     if removed:
         print(f"removed {len(removed)} temporary file(s) of killed runs in {run_dir}")
 

@@ -63,15 +63,16 @@ def divergence(losses: Row, max_loss: float) -> str | None:
             return f"{key} = {value}"
     for key, value in losses.items():
         if key.startswith("loss") and abs(value) > max_loss:
-            return (f"{key} = {value:.3g}, beyond experiment.max_loss={max_loss:g} (raise it "
-                    "to accept such losses)")  # fmt: skip
+            return (f"{key} = {value:.3g} is beyond experiment.max_loss={max_loss:g} (raise "
+                    "it to let the run go on)")  # fmt: skip
     return None
 
 
 def learning_rates(algo: Algorithm) -> str:
-    """``<group> lr <rate>, ...`` of ``algo``'s optimiser."""
+    """``learning rates <group> <rate>, ...`` of ``algo``'s optimiser."""
     groups = algo.optimizer.param_groups
-    return ", ".join(f"{g.get('name', i)} lr {g['lr']:g}" for i, g in enumerate(groups))
+    rates = ", ".join(f"{g.get('name', i)} {g['lr']:g}" for i, g in enumerate(groups))
+    return f"learning rates {rates}"
 
 
 def check_diverged(
@@ -90,7 +91,7 @@ def check_diverged(
         kept = ("no checkpoint was written" if last_saved is None
                 else f"its last checkpoint (step {last_saved}) is kept as latest.pt")  # fmt: skip
         raise Diverged(
-            f"training of {run.name} diverged at step {step}: {found} ({learning_rates(algo)}); "
+            f"training of {run.name} diverged at step {step}: {found}; {learning_rates(algo)}; "
             f"nothing of this state was saved, {kept}; lower experiment.learning_rate (or the "
             "algo.lr_* keys), then retrain in a new run directory"
         )
