@@ -9,6 +9,7 @@ and exits with status 2; the full traceback is shown with ``--debug`` (argparse 
 
 from __future__ import annotations
 
+import errno
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -21,6 +22,9 @@ T = TypeVar("T")
 
 #: exit status of a command stopped by an expected error
 EXIT_USER_ERROR = 2
+#: the error numbers of a file system that cannot take a write: full, over quota, read-only
+#: or forbidden
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
 
 
 class UserError(Exception):
@@ -37,6 +41,23 @@ class DatasetError(UserError, ValueError):
 
 class CheckpointError(UserError, ValueError):
     """A checkpoint that is missing, unreadable, corrupted or of another run; names the file."""
+
+
+class OutputError(UserError, OSError):
+    """An output that cannot be written (full disk, quota, read-only or forbidden place)."""
+
+
+@contextmanager
+def output_errors(what: str, fix: str) -> Iterator[None]:
+    """Turn an ``OSError`` of :data:`DISK_ERRNOS` raised inside into an :class:`OutputError`
+    ``cannot write <what>: <reason> (<file>); <fix>``; other errors pass unchanged."""
+    try:
+        yield
+    except OSError as error:
+        if error.errno not in DISK_ERRNOS:
+            raise
+        where = f" ({error.filename})" if error.filename else ""
+        raise OutputError(f"cannot write {what}: {error.strerror}{where}; {fix}") from None
 
 
 def debug_requested(argv: list[str] | None = None) -> bool:

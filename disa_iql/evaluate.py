@@ -5,6 +5,9 @@ The CLI on a training checkpoint is :mod:`disa_iql.train.evaluate` (``disa-evalu
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -133,16 +136,21 @@ def plot_trajectories(
 
 
 def save_evaluation(result: EvalResult, out_dir: str | Path, title: str = "") -> dict[str, Path]:
-    """Write ``metrics.json``, ``trajectories.npz`` (every episode) and ``trajectories.png``."""
+    """Write ``metrics.json``, ``trajectories.npz`` (every episode) and ``trajectories.png``,
+    all into a temporary directory in ``out_dir`` first and then renamed into place: a failed
+    write (a full disk) leaves none of them half written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    arrays = {k: v.numpy() for k, v in asdict(result.episodes).items()}
-    npz = out_dir / "trajectories.npz"
-    tmp = out_dir / "trajectories.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(npz)
-    return {
-        "metrics": write_json(out_dir / "metrics.json", result.metrics),
-        "trajectories": npz,
-        "figure": plot_trajectories(out_dir / "trajectories.png", result.episodes, title=title),
-    }
+    files = {"metrics": "metrics.json", "trajectories": "trajectories.npz",
+             "figure": "trajectories.png"}  # fmt: skip
+    tmp = Path(tempfile.mkdtemp(prefix=".eval-", dir=out_dir))
+    try:
+        arrays = {k: v.numpy() for k, v in asdict(result.episodes).items()}
+        np.savez_compressed(tmp / files["trajectories"], **arrays)
+        write_json(tmp / files["metrics"], result.metrics)
+        plot_trajectories(tmp / files["figure"], result.episodes, title=title)
+        for name in files.values():
+            os.replace(tmp / name, out_dir / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {key: out_dir / name for key, name in files.items()}

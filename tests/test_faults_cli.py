@@ -198,19 +198,30 @@ def test_a_surviving_training_group_is_named_before_training_again(tmp_path):
 # -- 7: dataset generation on a full disk ----------------------------------------------------
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path):
-    """A 256 KiB tmpfs at ``tmp_path / "disk"`` (skips where mounting is not permitted)."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)],
+def _tmpfs(path: Path, options: str):
+    """Mount a tmpfs with ``options`` at ``path`` for a test (skips where that is not
+    permitted), then unmount it."""
+    path.mkdir()
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
                            capture_output=True, text=True)  # fmt: skip
     if mount.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here (needs root): {mount.stderr.strip()}")
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {mount.stderr.strip()}")
     try:
-        yield disk
+        yield path
     finally:
-        subprocess.run(["umount", str(disk)], check=True)
+        subprocess.run(["umount", str(path)], check=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    """A 256 KiB tmpfs at ``tmp_path / "disk"``."""
+    yield from _tmpfs(tmp_path / "disk", "size=256k")
+
+
+@pytest.fixture
+def read_only_dir(tmp_path: Path):
+    """A read-only file system at ``tmp_path / "ro"`` (root may write anywhere else)."""
+    yield from _tmpfs(tmp_path / "ro", "ro,size=64k")
 
 
 @pytest.mark.slow  # a generation subprocess
@@ -262,3 +273,33 @@ def test_a_gymnasium_goal_of_the_wrong_shape_names_the_expected_one(goal):
     assert info["goal"].tolist() == pytest.approx([0.4, 0.3]) and obs.shape == (
         env.observation_space.shape
     )
+
+
+def _one_line_error(capsys: pytest.CaptureFixture, stopped: pytest.ExceptionInfo) -> str:
+    """The one stderr line of a CLI stopped by an expected error (exit status 2)."""
+    err = capsys.readouterr().err
+    assert stopped.value.code == 2 and len(err.splitlines()) == 1, err
+    return err
+
+
+def test_a_read_only_png_of_data_info_is_one_line(tiny_dataset, read_only_dir, capsys):
+    from disa_iql.data.info import main as info_main
+
+    with pytest.raises(SystemExit) as stopped:
+        info_main([str(tiny_dataset), "--no-checksums", "--png", str(read_only_dir / "f.png")])
+    err = _one_line_error(capsys, stopped)
+    assert err.startswith(f"error: cannot write the coverage figure {read_only_dir / 'f.png'}")
+    assert "Read-only file system" in err and "--png" in err
+
+
+def test_a_read_only_out_of_behavior_compare_is_one_line(tmp_path, read_only_dir, capsys):
+    from disa_iql.behavior.compare import main as compare_main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("env_steps,success_rate\n1000,0.5\n2000,0.75\n")
+    with pytest.raises(SystemExit) as stopped:
+        compare_main([str(run), "--out", str(read_only_dir / "curves.png")])
+    err = _one_line_error(capsys, stopped)
+    assert err.startswith(f"error: cannot write the figure {read_only_dir / 'curves.png'}")
+    assert "Read-only file system" in err and "--out" in err

@@ -12,6 +12,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from disa_iql.errors import output_errors, reported_errors
+
 
 def read_curve(run_dir: Path) -> tuple[list[int], list[float]]:
     """(env steps, success rate) of every evaluation in ``run_dir/metrics.csv``."""
@@ -44,8 +46,9 @@ def main(argv: list[str] | None = None) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120)
+    with reported_errors(), output_errors(f"the figure {args.out}", "choose another --out"):
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.out, dpi=120)
 
     print("| env steps | " + " | ".join(labels) + " |")
     print("|---:|" + "---:|" * len(labels))

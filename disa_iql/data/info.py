@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
-from disa_iql.errors import reported_errors
+from disa_iql.errors import output_errors, reported_errors
 from envs.goals import goal_half
 
 
@@ -128,7 +128,8 @@ def _info(args: argparse.Namespace) -> None:
     meta = {**dataset.metadata, "summary": episode_summary(dataset.data)}
     png = args.png or Path("outputs/data") / f"{args.path.name}_goals.png"
     title = f"{meta['name']}: goals ({meta['env']['goal_region']})"
-    plot_goal_coverage(dataset.data, png, title=title)
+    with output_errors(f"the coverage figure {png}", "choose another --png"):
+        plot_goal_coverage(dataset.data, png, title=title)
     if args.json:
         print(json.dumps(meta["summary"], indent=2))
     else:

@@ -6,6 +6,12 @@ Nothing appears at the final path until every array is written, checksummed and
 runs; an exception or Ctrl-C removes the directory, and a killed process leaves it behind,
 without ``metadata.json``, so it never opens.
 
+The free space is checked before each memmapped file is created and the file is preallocated
+(``os.posix_fallocate``) before anything is written through its mapping: on a full disk such a
+write would kill the process with SIGBUS, while the check and the allocation raise an
+``OSError``, which the writer reports as an ``OutputError`` (its temporary directory
+deleted, nothing published).
+
 Replacing a dataset (``overwrite=True``; only ever a directory that is one of our datasets)
 takes two renames: the old dataset to ``<partial>/replaced``, then the new one to the path. If
 the process dies between them, ``recover`` (run by the next writer, and by ``open_dataset``
@@ -16,6 +22,7 @@ the leftovers whose writer is gone.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -40,6 +47,7 @@ from disa_iql.data.layout import (
     key_name,
 )
 from disa_iql.data.validate import not_a_dataset, sha256_file
+from disa_iql.errors import output_errors
 
 __all__ = ["DatasetWriter", "partial_dirs", "recover", "sha256_file"]
 
@@ -49,6 +57,35 @@ REPLACED = "replaced"
 DISCARDED = "discarded"
 #: a leftover without a lock file (written before writers locked) is deleted after this age
 UNLOCKED_STALE_S = 24 * 3600.0
+
+
+def nbytes(data: TensorDictBase) -> int:
+    """The bytes of every array of ``data`` (an expanded view counts in full)."""
+    return sum(t.numel() * t.element_size() for t in data.values(True, True))
+
+
+def require_space(directory: Path, needed: int) -> None:
+    """An ENOSPC ``OSError`` when the file system of ``directory`` has less than ``needed``
+    bytes free (torch's mapping of a new file would fail or die on it, see :func:`preallocate`)."""
+    st = os.statvfs(directory)
+    free = st.f_bavail * st.f_frsize
+    if needed > free:
+        message = f"No space left on device ({needed} bytes to write, {free} free)"
+        raise OSError(errno.ENOSPC, message, str(directory))
+
+
+def preallocate(root: Path) -> None:
+    """Allocate the disk space of every memmapped file under ``root`` (an ``OSError`` such as
+    ENOSPC when it is not there), so that writes through their mappings cannot fail."""
+    for file in root.rglob("*.memmap"):
+        fd = os.open(file, os.O_RDWR)
+        try:
+            if size := os.fstat(fd).st_size:
+                os.posix_fallocate(fd, 0, size)
+        except OSError as error:
+            raise OSError(error.errno, error.strerror, str(file)) from None
+        finally:
+            os.close(fd)
 
 
 def partial_dirs(path: Path) -> list[Path]:
@@ -154,9 +191,10 @@ class DatasetWriter:
         self.overwrite = overwrite
         recover(self.path, clean=True)
         self._check_target()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         prefix = f".{self.path.name}{PARTIAL}"
-        self._tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=self.path.parent))
+        with self._disk_errors():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=self.path.parent))
         self._lock = os.open(self._tmp / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o600)
         with contextlib.suppress(OSError):  # no flock here: leftovers then are never cleaned
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -179,6 +217,15 @@ class DatasetWriter:
                 f"or delete it yourself, or {self.ELSEWHERE_HINT}"
             )
 
+    def _disk_errors(self) -> contextlib.AbstractContextManager[None]:
+        """A full disk, quota or read-only or forbidden directory as an ``OutputError``
+        naming the dataset (leaving the writer's block then deletes its temporary dir)."""
+        return output_errors(
+            f"the dataset {self.path}",
+            "nothing was published and the partial write was deleted; free space or fix the "
+            f"permissions of its directory, or {self.ELSEWHERE_HINT}",
+        )
+
     def __enter__(self) -> DatasetWriter:
         return self
 
@@ -199,7 +246,12 @@ class DatasetWriter:
         if len(chunk) == 0:
             return
         prefix = self._tmp / "chunks" / f"{len(self._chunks):06d}"
-        chunk.select(*KEYS).memmap(prefix)
+        chunk = chunk.select(*KEYS)
+        with self._disk_errors():
+            require_space(self._tmp, nbytes(chunk))
+            out = chunk.memmap_like(prefix)
+            preallocate(prefix)
+            out.update_(chunk)
         self._chunks.append(prefix)
         self.n_transitions += len(chunk)
 
@@ -208,7 +260,11 @@ class DatasetWriter:
         if not self._chunks:
             raise ValueError("no transitions were written; nothing to publish")
         first = TensorDict.load_memmap(self._chunks[0])
-        out = first[:1].expand(self.n_transitions).memmap_like(self._staged)
+        rows = first[:1].expand(self.n_transitions)
+        with self._disk_errors():
+            require_space(self._tmp, nbytes(rows))
+            out = rows.memmap_like(self._staged)
+            preallocate(self._staged)
         start = 0
         for prefix in self._chunks:
             chunk = TensorDict.load_memmap(prefix)
@@ -243,8 +299,9 @@ class DatasetWriter:
             "complete": True,
         }
         text = json.dumps(record, indent=2, default=str) + "\n"
-        (staged / METADATA_FILE).write_text(text)
-        _fsync_and_protect(staged)
+        with self._disk_errors():
+            (staged / METADATA_FILE).write_text(text)
+            _fsync_and_protect(staged)
         self._publish(staged)
         return self.path
 

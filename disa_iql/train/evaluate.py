@@ -13,7 +13,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from disa_iql.errors import reported_errors
+from disa_iql.errors import output_errors, reported_errors
 from disa_iql.evaluate import EVAL_GOALS, evaluate_policy, save_evaluation
 from disa_iql.train.checkpoint import load_policy
 from disa_iql.train.config import resolve_device
@@ -64,7 +64,9 @@ def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
     seconds = time.perf_counter() - start
     out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"
     name = meta.config["algo"]["name"]
-    save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
+    with output_errors(f"the evaluation to {out}", "nothing was written; free space or choose "
+                       "another --out"):  # fmt: skip
+        save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
     print(f"{args.goals} episodes in {seconds:.1f} s on {device}; written to {out}")
     for key, value in result.metrics.items():
         print(f"  {key:24s} {value:.4f}")
