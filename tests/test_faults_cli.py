@@ -303,3 +303,30 @@ def test_a_read_only_out_of_behavior_compare_is_one_line(tmp_path, read_only_dir
     err = _one_line_error(capsys, stopped)
     assert err.startswith(f"error: cannot write the figure {read_only_dir / 'curves.png'}")
     assert "Read-only file system" in err and "--out" in err
+
+
+def _finished_run(sweep: Path, results: str) -> Path:
+    """A run directory of the cell in_dist / BC, seed 0, with ``results`` as its results.json."""
+    from disa_iql.reproduce.collect import Cell
+
+    run = Cell("in_dist", "bc", "count").run_dir(sweep, 0)
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"algo": {"name": "bc"}}))
+    (run / "results.json").write_text(results)
+    return run
+
+
+@pytest.mark.parametrize(
+    "results, problem",
+    [('{"metrics": {"success_rate": 0.5, "avera', "unreadable"),
+     ('{"metrics": {"success_rate": NaN}}', r"metrics \{'success_rate': nan\} .* not finite")],
+)  # fmt: skip
+def test_a_report_over_a_damaged_results_json_names_the_file_and_run(tmp_path, results, problem):
+    from disa_iql.errors import UserError
+    from disa_iql.reproduce.collect import Cell, collect
+
+    run = _finished_run(tmp_path, results)
+    with pytest.raises(UserError, match=problem) as error:  # one line: error: ...
+        collect(tmp_path, [Cell("in_dist", "bc", "count")], [0])
+    assert str(error.value).startswith(f"{run / 'results.json'}: ")
+    assert f"run {run.name}" in str(error.value) and f"delete {run} to train" in str(error.value)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,12 @@ from typing import Any
 import numpy as np
 
 from disa_iql.algorithms import run_tag
+from disa_iql.errors import UserError
 from disa_iql.train.config import upgrade_config
+
+
+class RunFileError(UserError, ValueError):
+    """A finished run's file that cannot be read, or final metrics that are not finite."""
 
 
 @dataclass(frozen=True)
@@ -59,11 +65,41 @@ class CellRuns:
         return f" ({len(self.runs)} of {len(self.runs) + len(self.missing)} seeds)"
 
 
+def read_json(file: Path) -> Any:
+    """``file`` parsed; a :class:`RunFileError` naming it and its run when it cannot be read."""
+    try:
+        return json.loads(file.read_text())
+    except (OSError, ValueError) as error:
+        raise RunFileError(
+            f"{file}: unreadable ({error}) in run {file.parent.name}; restore it, or delete "
+            f"{file.parent} to train that run again"
+        ) from None
+
+
+def finite_metrics(results_file: Path, metrics: Any) -> dict[str, float]:
+    """The ``metrics`` of ``results_file``; a :class:`RunFileError` naming the run unless every
+    one is a finite number."""
+    if isinstance(metrics, dict):
+        bad = {k: v for k, v in metrics.items() if not _finite_number(v)}
+    else:
+        bad = {"metrics": metrics}
+    if bad:
+        raise RunFileError(
+            f"{results_file}: metrics {bad} of run {results_file.parent.name} are not finite "
+            f"numbers; delete {results_file.parent} to train that run again"
+        )
+    return metrics
+
+
+def _finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
 def read_curve(metrics_json: Path) -> list[dict[str, float]]:
     """The periodic-evaluation rows of a run's ``metrics.json`` (steps ascending)."""
     if not metrics_json.exists():
         return []
-    rows = json.loads(metrics_json.read_text())
+    rows = read_json(metrics_json)
     return [
         {k: v for k, v in r.items() if k == "step" or k.startswith("eval_")}
         for r in rows
@@ -76,11 +112,12 @@ def read_run(path: Path, seed: int) -> Run | None:
     results_file = path / "results.json"
     if not results_file.exists():
         return None
-    results: dict[str, Any] = json.loads(results_file.read_text())
+    results: dict[str, Any] = read_json(results_file)
+    metrics = finite_metrics(results_file, results.get("metrics"))
     timing, stacked = results.get("timing", {}), results.get("stacked_seeds") or [seed]
-    return Run(seed, path, results["metrics"], read_curve(path / "metrics.json"),
+    return Run(seed, path, metrics, read_curve(path / "metrics.json"),
                float(timing.get("train_s_this_launch", 0.0)) / len(stacked),
-               upgrade_config(json.loads((path / "config.json").read_text())),
+               upgrade_config(read_json(path / "config.json")),
                stacked=len(stacked) > 1)  # fmt: skip
 
 
