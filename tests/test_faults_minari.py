@@ -246,7 +246,7 @@ def test_disk_full_during_export_is_one_line_and_publishes_nothing(
     err = one_line_error(
         ["export-minari", str(tiny_dataset), "--id", DATASET_ID, "--root", str(root)], capsys
     )
-    assert "disk full (no space left on the device) while exporting" in err
+    assert f"cannot write the Minari dataset {DATASET_ID!r} under {root}: No space left" in err
     assert "nothing was published" in err
     path = dataset_path(root, DATASET_ID)
     assert not path.exists() and partial_dirs(path) == [] and listed(root) == []

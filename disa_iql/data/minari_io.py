@@ -31,9 +31,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import errno
 import json
 import os
+import re
 import time
 import warnings
 from collections.abc import Iterator
@@ -51,7 +51,14 @@ from disa_iql.data.normalize import NormStats
 from disa_iql.data.storage import OfflineDataset, open_dataset
 from disa_iql.data.validate import actions_outside, check_contents, check_normalization
 from disa_iql.data.writer import DatasetWriter, recover
-from disa_iql.errors import ConfigError, DatasetError, UserError, reported_errors
+from disa_iql.errors import (
+    DISK_ERRNOS,
+    ConfigError,
+    DatasetError,
+    OutputError,
+    UserError,
+    reported_errors,
+)
 from disa_iql.runinfo import code_version
 from disa_iql.signals import GracefulStop
 from envs.factory import ENV_SETTINGS, action_bounds
@@ -196,6 +203,8 @@ class _ExportWriter(DatasetWriter):
     root in that directory; ``publish_export`` moves the dataset to ``path``. Only the staging
     is used, not ``write`` / ``publish`` (our format)."""
 
+    ELSEWHERE_HINT = "export under another root (--root DIR)"
+
     def __init__(self, path: Path, dataset_id: str, overwrite: bool) -> None:
         self.dataset_id = dataset_id
         super().__init__(path, overwrite=overwrite)
@@ -233,12 +242,14 @@ class _ExportWriter(DatasetWriter):
         return self.path
 
 
-def _disk_full(err: OSError | RuntimeError) -> bool:
-    """Whether ``err`` reports a full disk or quota: an ``OSError`` of that errno, or h5py's
-    ``RuntimeError`` / ``OSError`` naming it in its message (``errno = 28, ...``)."""
-    codes = (errno.ENOSPC, errno.EDQUOT)
-    text = str(err)
-    return getattr(err, "errno", None) in codes or any(f"errno = {c}," in text for c in codes)
+def _disk_errno(err: OSError | RuntimeError) -> int | None:
+    """The error number of ``DISK_ERRNOS`` (full disk, quota, read-only, forbidden) that
+    ``err`` reports, or ``None``: an ``OSError``'s, or the one h5py names in its message
+    (``errno = 28, ...``; a failed flush is a ``RuntimeError``)."""
+    code = getattr(err, "errno", None)
+    if code is None and (match := re.search(r"errno = (\d+),", str(err))):
+        code = int(match.group(1))
+    return code if code in DISK_ERRNOS else None
 
 
 def _create_arguments(ds: OfflineDataset) -> dict[str, Any]:
@@ -296,7 +307,7 @@ def export_minari(
     """Write ``dataset`` (a path or an open dataset) as the Minari dataset ``dataset_id`` under
     the Minari root ``root``; returns its directory. Written aside and renamed into place:
     nothing appears there unless the export completes. ``DatasetExistsError`` if the id is
-    taken (``overwrite``: replace the Minari dataset there); a full disk is a ``DatasetError``."""
+    taken (``overwrite``: replace the Minari dataset there); ``OutputError`` on a full disk."""
     minari = _minari()
     _check_id(dataset_id)
     ds = dataset if isinstance(dataset, OfflineDataset) else open_dataset(dataset)
@@ -310,13 +321,15 @@ def export_minari(
                 with minari_root(writer.root):
                     _write_export(minari, ds, dataset_id)
                 writer.publish_export()
-            except (OSError, RuntimeError) as err:  # h5py: RuntimeError when a flush fails
-                if not _disk_full(err):
+            except (OSError, RuntimeError) as err:
+                code = _disk_errno(err)
+                if code is None:
                     raise
-                raise DatasetError(
-                    f"{base}: disk full (no space left on the device) while exporting the Minari "
-                    f"dataset {dataset_id!r}; nothing was published: free some space and export "
-                    "again (--debug shows the writer's error)"
+                raise OutputError(
+                    f"cannot write the Minari dataset {dataset_id!r} under {base}: "
+                    f"{os.strerror(code)}; nothing was published: free space or fix the "
+                    f"permissions there, or {_ExportWriter.ELSEWHERE_HINT} (--debug: the "
+                    "writer's error)"
                 ) from err
     return path
 
