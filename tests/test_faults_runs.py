@@ -388,3 +388,16 @@ def test_cli_divergence_is_one_line(tiny_dataset, tmp_path):
     assert proc.returncode == 2, out
     last = out.strip().splitlines()[-1]
     assert last.startswith("error: training of in_dist_iql_seed0 diverged at step 10"), out
+
+
+@pytest.mark.slow
+def test_cli_leaves_a_dataset_given_as_run_directory_as_it_was(dataset, tmp_path):
+    """Hydra writes its records into the job's directory before the app runs: refused, the
+    app removes them, so ``generate overwrite=true`` can still replace the dataset."""
+    before = sorted(p.relative_to(dataset) for p in dataset.rglob("*"))
+    args = [*tiny_overrides(dataset, *SHORT, algo="bc"), f"hydra.run.dir={dataset}"]
+    proc = train_cli(args, tmp_path, full_error=False)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 2, out
+    assert out.strip().splitlines()[-1].startswith(f"error: hydra.run.dir={dataset} is inside")
+    assert sorted(p.relative_to(dataset) for p in dataset.rglob("*")) == before

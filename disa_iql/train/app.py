@@ -124,9 +124,11 @@ def _read_record(path: Path) -> Any:
         ) from None
 
 
-def check_same_data(
-    record: Path, recorded: dict[str, Any] | None, data: Data
-) -> None:  # fmt: skip
+#: a dataset's path and identity (:func:`~disa_iql.train.config.dataset_identity`)
+Data = tuple[Path, dict[str, Any]]
+
+
+def check_same_data(record: Path, recorded: dict[str, Any] | None, data: Data) -> None:
     """Refuse a run ``record`` (``config.json``, a checkpoint, ``results.json``) of other data
     than ``data`` (path, identity); ``recorded`` ``None``: written before runs recorded their
     data, accepted."""
@@ -139,10 +141,6 @@ def check_same_data(
         "regenerated or replaced. Train in a new run directory (hydra.run.dir=...), or rerun "
         "with retrain=true to train this run again from step 0 on the new data"
     )
-
-
-#: a dataset's path and identity (:func:`~disa_iql.train.config.dataset_identity`)
-Data = tuple[Path, dict[str, Any]]
 
 
 def check_same_run(run_dir: Path, config: dict[str, Any], data: Data | None) -> None:
@@ -158,11 +156,12 @@ def check_same_run(run_dir: Path, config: dict[str, Any], data: Data | None) -> 
             f"{run_dir} holds a run of a different config ({config_file.name}: {diff}); choose "
             "another hydra.run.dir for the new config or delete the old run directory"
         )
-    if data is not None and DATASET_KEY not in saved:
+    if data is None:
+        return
+    if DATASET_KEY not in saved:
         print(f"note: {config_file} records no dataset identity (a run from before runs recorded "
               f"it): taken to be of {data[0]}")  # fmt: skip
-    if data is not None:
-        check_same_data(config_file, saved.get(DATASET_KEY), data)
+    check_same_data(config_file, saved.get(DATASET_KEY), data)
 
 
 def finished_results(run_dir: Path, config: dict[str, Any], data: Data) -> dict[str, Any] | None:

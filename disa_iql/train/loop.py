@@ -1,9 +1,10 @@
 """The training loop shared by every algorithm: sample, update, log, evaluate, checkpoint.
 
-At every log and checkpoint step, before anything of it is logged or saved, the loop checks
-each run for divergence (:func:`check_diverged`): a non-finite logged loss term, a ``loss_*``
-beyond ``experiment.max_loss`` or a non-finite tensor of its state stops training with a
-:class:`Diverged` error, so the last checkpoint written stays the last good one.
+At every log, evaluation and checkpoint step, before anything of it is logged, evaluated or
+saved, the loop checks each run for divergence (:func:`check_diverged`): a non-finite loss
+term, a ``loss_*`` beyond ``experiment.max_loss`` or a non-finite tensor of its state stops
+training with a :class:`Diverged` error, so the last checkpoint written stays the last good
+one.
 """
 
 from __future__ import annotations
@@ -124,12 +125,13 @@ def train_loop(
             per_run = out.unbind(0) if out.batch_dims else (out,)
             log = step % exp.log_interval == 0 or step == exp.steps
             save = step % exp.checkpoint_interval == 0 or step == exp.steps or bool(stop.signum)
-            losses = [scalar_losses(run_out) for run_out in per_run] if log or save else []
+            evaluate = step % exp.eval_interval == 0
+            losses = [scalar_losses(o) for o in per_run] if log or save or evaluate else []
             if losses:
                 check_diverged(step, algo, runs, losses, exp.max_loss, last_saved)
             for index, run in enumerate(runs):
                 row: Row = dict(losses[index]) if log else {}
-                if step % exp.eval_interval == 0:
+                if evaluate:
                     metrics = run.eval_metrics(exp.eval_goals)
                     row |= {f"eval_{k}": v for k, v in metrics.items()}
                 if row:
