@@ -253,9 +253,9 @@ def test_a_plugin_module_that_does_not_exist_is_one_line(monkeypatch, capsys):
 
 
 @pytest.mark.slow  # a training app subprocess
-def test_a_missing_plugin_stops_the_training_app_in_one_line(tmp_path):
+def test_a_missing_plugin_stops_the_training_app_in_one_line():
     env = {**os.environ, "DISA_IQL_PLUGINS": "no_such_zoo_module", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.run([sys.executable, "-m", "disa_iql.train"], cwd=tmp_path, env=env,
+    proc = subprocess.run([sys.executable, "-m", "disa_iql.train"], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
     assert proc.stderr.startswith("error: plugin module 'no_such_zoo_module'")
