@@ -36,8 +36,11 @@ from disa_iql.train.config import dataset_identity, dir_name, resolve_device, us
 from disa_iql.train.lock import LOCK_FILE, RunLock
 from disa_iql.train.loop import Diverged, SimulatedFailure
 
-#: a BC run of 40 steps, a checkpoint and a loss row every 10
-SHORT = ("experiment.steps=40", "experiment.checkpoint_interval=10", "experiment.log_interval=10")
+#: a BC run of 40 steps, a checkpoint and a loss row every 10, no periodic evaluation, a final
+#: one of two short episodes
+SHORT = ("experiment.steps=40", "experiment.checkpoint_interval=10", "experiment.log_interval=10",
+         "experiment.eval_interval=1000", "experiment.eval_goals=2",
+         "experiment.final_eval_goals=2", "experiment.eval_max_steps=5")  # fmt: skip
 
 
 def short(dataset: Path, *overrides: str, algo: str = "bc"):
@@ -50,9 +53,22 @@ def dataset(tiny_dataset, tmp_path) -> Path:
     return writable_copy(tiny_dataset, tmp_path / "data" / "tiny")
 
 
-def regenerate(path: Path) -> Path:
-    """Regenerate the dataset at ``path`` with another seed, as ``generate overwrite=true``."""
-    return make_tiny_dataset(path, seed=1, overwrite=True)
+@pytest.fixture(scope="module")
+def other_data(tmp_path_factory) -> Path:
+    """The tiny dataset generated with another seed (1)."""
+    return make_tiny_dataset(tmp_path_factory.mktemp("other") / "tiny", seed=1)
+
+
+@pytest.fixture
+def regenerate(other_data):
+    """``regenerate(path)``: the dataset at ``path`` replaced by the seed-1 one, as
+    ``generate seed=1 overwrite=true`` replaces it (the directory swapped whole)."""
+
+    def replace(path: Path) -> Path:
+        shutil.rmtree(path)
+        return writable_copy(other_data, path)
+
+    return replace
 
 
 def one_line(error: BaseException) -> str:
@@ -64,7 +80,7 @@ def one_line(error: BaseException) -> str:
 # --- 1. a run knows its data -----------------------------------------------------------------
 
 
-def test_resume_after_regeneration_is_refused_then_retrained(dataset, tmp_path, capsys):
+def test_resume_after_regeneration_is_refused_then_retrained(dataset, regenerate, tmp_path, capsys):
     run_dir = tmp_path / "run"
     old = dataset_identity(read_json(dataset / "metadata.json"))
     with pytest.raises(SimulatedFailure):
@@ -87,7 +103,7 @@ def test_resume_after_regeneration_is_refused_then_retrained(dataset, tmp_path, 
     assert load_checkpoint(run_dir / "checkpoints" / PREVIOUS)["meta"]["dataset"] == new
 
 
-def test_a_finished_run_of_other_data_is_not_kept(dataset, tmp_path):
+def test_a_finished_run_of_other_data_is_not_kept(dataset, regenerate, tmp_path):
     run_dir = tmp_path / "run"
     run(short(dataset), run_dir)
     shutil.rmtree(run_dir / "checkpoints")  # as runs restored from results/runs/
@@ -96,7 +112,7 @@ def test_a_finished_run_of_other_data_is_not_kept(dataset, tmp_path):
         run(short(dataset), run_dir)
 
 
-def test_a_checkpoint_of_other_data_is_refused(dataset, tmp_path):
+def test_a_checkpoint_of_other_data_is_refused(dataset, regenerate, tmp_path):
     """config.json of the new data (a retrain killed before its first checkpoint) but a
     checkpoint of the old: the checkpoint's own record refuses it."""
     run_dir = tmp_path / "run"
@@ -322,7 +338,7 @@ def test_a_lock_that_is_a_directory(tiny_dataset, tmp_path):
     ("override", "match"),
     [
         (f"threads={usable_cores() + 1}", "CPU core"),
-        ("experiment.eval_goals=17", "eval_goals=17 > experiment.final_eval_goals=16"),
+        ("experiment.eval_goals=3", "eval_goals=3 > experiment.final_eval_goals=2"),
         (f"seed={2**64}", "not a 64-bit seed"),
         ("experiment.batch_size=100000", "larger than dataset"),
         ("experiment.max_loss=0", "max_loss=0.0 is out of range"),
