@@ -104,7 +104,7 @@ def test_partial_points_show_their_seeds_and_stay_out_of_the_reading():
              PointRuns(ScalePoint("count", 0.3, 0.3), _runs([0.99], missing=[1, 2]))]  # fmt: skip
     table = scale_table(found, reference, "IQL", 1000)
     assert table[2].startswith("| IQL (reference) | - | - | 3 of 3 | 91.0 [")
-    assert "| count | 0.3 | 0.3 | 1 of 3 | 99.0 [99.0, 99.0] |" in table[4]
+    assert "| count | 0.3 | 0.3 | 1 of 3 | 99.0 | 99.0 | - |" in table[4]  # one seed: no CI
     (line,) = reading(found, reference, "IQL", 1000)
     # the best complete point is 0.1 (+5 points, resolved); the 1-seed 0.3 point is not read
     assert (

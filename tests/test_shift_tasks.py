@@ -154,7 +154,7 @@ def test_sector_and_difference_tables_by_hand(tmp_path):
     partial = _cell("iql", [0.5], **sectors)
     partial.runs.missing = [1, 2]
     rows = shift_table({("quarter", "iql"): partial}, ["quarter"], ["iql"], 1000)
-    assert rows[2].startswith("| quarter | IQL (1 of 3 seeds) | 50.0 [50.0, 50.0] |")
+    assert rows[2] == "| quarter | IQL (1 of 3 seeds) | 50.0 | 100.0 | 50.0 | +50.0 |"  # no CI
     diffs = difference_table(found, ["quarter"], ["iql", "disa_iql"], "iql", 1000)
     # all goals: mean(70, 80) - mean(50, 60) = +20 points; the same on the unseen goals
     assert (

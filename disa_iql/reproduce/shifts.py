@@ -91,9 +91,7 @@ def _cell(sc: ShiftCell, key: str, samples: int) -> str:
     e = sc.estimate(key, samples)
     if e is None:
         return "-"
-    if key == "gap":
-        return f"{e.mean:+.1f} [{e.low:+.1f}, {e.high:+.1f}]"
-    return format_estimate(e, 1)
+    return format_estimate(e, 1, signed=key == "gap")
 
 
 def shift_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str], algos: list[str],
@@ -178,7 +176,7 @@ def difference_table(found: dict[tuple[str, str], ShiftCell], tasks: list[str],
                 a, b = ([p[part] for p in found[(task, x)].parts if part in p]
                         for x in (algo, reference))  # fmt: skip
                 e = bootstrap_diff(np.array(a), np.array(b), samples) if a and b else None
-                cells.append("-" if e is None else f"{e.mean:+.1f} [{e.low:+.1f}, {e.high:+.1f}]")
+                cells.append("-" if e is None else format_estimate(e, 1, signed=True))
             label = f"{algorithm_spec(algo).label} - {ref_label}"
             lines.append(f"| {task} | {label} | " + " | ".join(cells) + " |")
     return lines

@@ -64,16 +64,20 @@ def half_table(columns: list[CellRuns], samples: int) -> Table:
     return Table(title, column_labels(columns), rows)
 
 
-def format_estimate(e: Estimate | None, decimals: int, latex: bool = False) -> str:
-    """``mean [low, high]``; the mean alone for one seed (its zero-width interval is no CI)."""
+def format_estimate(
+    e: Estimate | None, decimals: int, latex: bool = False, signed: bool = False
+) -> str:
+    """``mean [low, high]`` (``signed``: with their signs, for differences); the mean alone
+    for one seed (its zero-width interval is no CI)."""
     if e is None:
         return "missing"
+    fmt = f"{'+' if signed else ''}.{decimals}f"
     if e.n < 2:
-        return f"{e.mean:.{decimals}f}"
-    ci = f"[{e.low:.{decimals}f}, {e.high:.{decimals}f}]"
+        return f"{e.mean:{fmt}}"
+    ci = f"[{e.low:{fmt}}, {e.high:{fmt}}]"
     if latex:
-        return f"{e.mean:.{decimals}f} {{\\scriptsize {ci}}}"
-    return f"{e.mean:.{decimals}f} {ci}"
+        return f"{e.mean:{fmt}} {{\\scriptsize {ci}}}"
+    return f"{e.mean:{fmt}} {ci}"
 
 
 def _paper(value: float | None, decimals: int) -> str:
