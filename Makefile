@@ -8,18 +8,20 @@ STAMP := $(VENV)/.installed
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
 install: $(STAMP)  ## create .venv/ and install the project with dev extras
 
-test: $(STAMP)  ## default test suite (slow tests excluded)
-	$(PY) -m pytest -q
+# test workers (pytest-xdist): one per core by default; TEST_JOBS=0 runs in this process
+TEST_JOBS ?= auto
 
-test-all: $(STAMP)  ## every test, slow ones included
-	$(PY) -m pytest -q -m ""
+test: $(STAMP)  ## the fast tier: every module, a tiny end-to-end run of each CLI (slow tests excluded)
+	$(PY) -m pytest -q -n $(TEST_JOBS)
+
+test-all: $(STAMP)  ## the full suite (= CI): the fast tier and the slow tests
+	$(PY) -m pytest -q -n $(TEST_JOBS) -m ""
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -218,6 +218,7 @@ def test_behavior_cli_smoke(tmp_path):
     assert math.isfinite(rows[-1]["success_rate"])
 
 
+@pytest.mark.slow  # a real Ctrl-C; test_behavior_cli_smoke is the fast CLI check
 def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
     """SIGINT after the first evaluation: exit 0, summary written, checkpoints loadable."""
     run = tmp_path / "run"

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
@@ -22,6 +24,7 @@ def test_schedule_runs_longest_first_on_the_free_worker():
     assert schedule([], 3) == 0
 
 
+@pytest.mark.slow  # a benchmark script end to end
 def test_bench_stacking_prints_every_row():
     out = subprocess.run(
         [sys.executable, str(BENCH / "bench_stacking.py"), "--steps", "2", "--repeats", "1"],
@@ -31,6 +34,7 @@ def test_bench_stacking_prints_every_row():
     assert len([r for r in rows if r.startswith("|")]) == 4 and "| fp32 | 1 |" in out
 
 
+@pytest.mark.slow  # a benchmark script end to end
 def test_bench_stacked_training_prints_every_row():
     args = ["--seeds", "2", "--steps", "2", "--repeats", "1", "--algos", "IQL"]
     out = subprocess.run(
@@ -42,6 +46,7 @@ def test_bench_stacked_training_prints_every_row():
     assert "| IQL | fp32 | 2 stacked |" in out and rows[0].endswith("| 1.00x |")
 
 
+@pytest.mark.slow  # a benchmark script end to end (trains runs)
 def test_compare_precision_reports_bf16_runs_beside_fp32_runs(tiny_dataset, tmp_path):
     for precision in ("fp32", "bf16"):
         for seed in (0, 1):

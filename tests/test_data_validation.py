@@ -140,6 +140,7 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@pytest.mark.slow  # real signals; the exception mid-collection above is the fast check
 def test_signals_during_generation(tmp_path):
     """Ctrl-C / SIGTERM remove the partial write; a hard kill leaves one that never opens."""
     cmd = [

@@ -30,6 +30,7 @@ def _rollout(env: SoftSnakeEnv, steps: int, seed: int = 0) -> list[torch.Tensor]
     return seen
 
 
+@pytest.mark.slow  # torch.compile (opt-in compile_physics); test_env_parity: the eager path
 def test_compiled_physics_equals_eager_in_float64_across_partial_resets():
     kwargs = {"dtype": torch.float64, "seed": 1, "max_steps": 6}  # done every 6 steps
     eager = _rollout(SoftSnakeEnv(16, **kwargs), 30)
@@ -43,6 +44,7 @@ def test_compiled_physics_equals_eager_in_float64_across_partial_resets():
     assert env.dynamics.compilations == settled
 
 
+@pytest.mark.slow  # torch.compile (opt-in compile_physics); test_env_parity: the eager path
 def test_a_recompile_past_the_limit_fails_loudly(monkeypatch):
     monkeypatch.setattr(physics, "RECOMPILE_LIMIT", 0)
     torch._dynamo.reset()  # compile anew, so this instance counts its graphs

@@ -49,26 +49,65 @@ def _run(args: list[str], env: dict[str, str], cwd: Path) -> str:
     return output
 
 
-def test_user_algorithm_penalty_and_task_train_from_the_command_line(
-    plugin_env, tiny_dataset, tmp_path
-):
-    common = [f"task.dataset={tiny_dataset}", "experiment=smoke", "experiment.steps=40",
-              "experiment.batch_size=32", "experiment.log_interval=20",
-              "experiment.eval_interval=20", "experiment.eval_goals=4",
-              "experiment.final_eval_goals=6", "experiment.progress=false",
-              "algo.hidden_sizes=[32,32]", "logger=csv"]  # fmt: skip
+#: a few seconds per run: tiny nets, few steps and goals
+COMMON = [
+    "experiment=smoke",
+    "experiment.steps=40",
+    "experiment.batch_size=32",
+    "experiment.log_interval=20",
+    "experiment.eval_interval=20",
+    "experiment.eval_goals=4",
+    "experiment.final_eval_goals=6",
+    "experiment.progress=false",
+    "algo.hidden_sizes=[32,32]",
+    "logger=csv",
+]
+
+
+def test_user_algorithm_and_task_train_from_the_command_line(plugin_env, tiny_dataset, tmp_path):
     sweep = tmp_path / "sweep"
-    _run(["-m", "disa_iql.train", "-m", "algo=td3_bc", "task=ood_unseen", *common,
-          "task.goal_region=full", f"hydra.sweep.dir={sweep}"], plugin_env, tmp_path)  # fmt: skip
-    _run(["-m", "disa_iql.train", "-m", "algo=disa_iql", "penalty=inverse_count",
-          "algo.penalty.c=2.0", "task=in_dist", *common, f"hydra.sweep.dir={sweep}"],
-         plugin_env, tmp_path)  # fmt: skip
+    _run(
+        [
+            "-m",
+            "disa_iql.train",
+            "-m",
+            "algo=td3_bc",
+            "task=ood_unseen",
+            f"task.dataset={tiny_dataset}",
+            *COMMON,
+            "task.goal_region=full",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        plugin_env,
+        tmp_path,
+    )
     td3 = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "results.json").read_text())
     assert td3["algo"] == "td3_bc" and td3["penalty"] is None and td3["steps"] == 40
     assert "loss_actor" in td3["final_losses"] and "loss_qvalue" in td3["final_losses"]
     assert "left_success_rate" not in td3["metrics"]  # the task's own evaluation settings
     config = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "config.json").read_text())
     assert config["task"]["eval_goal_region"] == "right" and config["algo"]["alpha"] == 2.5
+
+
+@pytest.mark.slow  # another run of the same plugin path as the test above
+def test_user_penalty_trains_from_the_command_line(plugin_env, tiny_dataset, tmp_path):
+    sweep = tmp_path / "sweep"
+    _run(
+        [
+            "-m",
+            "disa_iql.train",
+            "-m",
+            "algo=disa_iql",
+            "penalty=inverse_count",
+            "algo.penalty.c=2.0",
+            "task=in_dist",
+            f"task.dataset={tiny_dataset}",
+            *COMMON,
+            f"hydra.sweep.dir={sweep}",
+        ],
+        plugin_env,
+        tmp_path,
+    )
     disa = sweep / "in_dist" / "disa_iql_inverse_count_seed0"
     results = json.loads((disa / "results.json").read_text())
     assert results["penalty"] == "inverse_count"
@@ -77,6 +116,7 @@ def test_user_algorithm_penalty_and_task_train_from_the_command_line(
     assert any(r.get("penalty", 0) > 0 for r in rows)  # the user's P reached the loss
 
 
+@pytest.mark.slow  # a smoke reproduction; the command-line runs above are the fast check
 def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_path):
     args = ["-m", "disa_iql.reproduce", "profile=smoke", "profile.algos=[bc,td3_bc,disa_iql]",
             "profile.penalty=inverse_count", "profile.seeds=[0]",

@@ -88,6 +88,7 @@ def test_bound(bound, inside, outside, text):
     assert str(bound) == text
 
 
+@pytest.mark.slow  # test_train_cli's config error is the fast check of the one-line CLI error
 def test_cli_prints_one_line_not_a_traceback(tiny_dataset, tmp_path):
     proc = train_cli(tiny_overrides(tiny_dataset, "algo.expectile=1.5"), tmp_path,
                      full_error=False)  # fmt: skip

@@ -289,7 +289,10 @@ CLI_FAULTS = {
 }
 
 
-@pytest.mark.parametrize("name", list(CLI_FAULTS))
+@pytest.mark.parametrize(
+    "name",
+    [n if n == "info: no dataset" else pytest.param(n, marks=pytest.mark.slow) for n in CLI_FAULTS],
+)  # one CLI run in the fast tier; each fault itself is checked in-process above
 def test_cli_expected_errors_print_one_line(tmp_path, name):
     args, message = CLI_FAULTS[name]
     (tmp_path / "out" / "in_dist").mkdir(parents=True)
@@ -344,6 +347,7 @@ make_tiny_dataset(Path({path!r}), overwrite=True, seed=5)
 """
 
 
+@pytest.mark.slow  # real SIGKILLs; the exception between renames below is the fast check
 @pytest.mark.parametrize("kill_at", [2, 3], ids=["between renames", "after second rename"])
 def test_kill_during_publish_loses_nothing(tiny_dataset, tmp_path, kill_at):
     ds = writable_copy(tiny_dataset, tmp_path / "ds")

@@ -138,6 +138,7 @@ def test_a_stacked_bf16_update_is_emulated_under_vmap():
     assert out["loss_qvalue"].shape == (2,) and out["loss_qvalue"].isfinite().all()
 
 
+@pytest.mark.slow  # a whole run; the choice of the emulation is checked in-process above
 def test_a_bf16_run_records_how_its_gemms_ran(tiny_dataset, tmp_path):
     results = run(compose_train(tiny_dataset, "experiment.precision=bf16", algo="bc"),
                   tmp_path / "bf16")  # fmt: skip

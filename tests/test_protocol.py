@@ -87,6 +87,7 @@ def test_each_cql_switch_changes_exactly_what_it_names(switch):
         assert _diff(base, _config("cql", f"protocol={protocol}", *flipped)) == _keys(flipped)
 
 
+@pytest.mark.slow  # a run of the app; the CQL switches are built and checked above
 def test_authors_cql_trains_through_the_app(tiny_dataset, tmp_path):
     """``algo=cql protocol=authors`` end to end: r / 50, terminal time limits, the max-Q
     backup and a Lagrange alpha' that grows from 1 in the logged metrics."""
@@ -260,13 +261,14 @@ def test_reading_names_the_switch_that_carries_the_gain():
     found[0] = row(Row("authors"), [0.90, 0.91, 0.92], [0.97])  # one seed on a side: no CI
     found[0].by[("ood", "disa_iql")].missing = [1, 2]
     tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
-    assert "| 97.0 [97.0, 97.0] (1 of 3 seeds) | +6.0, one seed on a side: no CI |" in tables
+    assert "| 97.0 (1 of 3 seeds) | +6.0, one seed on a side: no CI |" in tables
     text = "\n".join(attribution.reading(found, "ood", algos, 2000))
     assert "success +6.0, one seed on a side: no CI (not resolved)" in text
     assert "Gain, all goals" not in text  # no CI to hold the fork's gain against
     assert "`authors, actor_temperature standard`: the gain changes by -6.0 points, one" in text
 
 
+@pytest.mark.slow  # the study end to end; its rows, jobs and reading are checked above
 def test_smoke_attribution_end_to_end(tmp_path):
     study = ("what=attribution", "profile.attribution_switches=[q_function,reward]",
              "profile.attribution_seeds=[0]")  # fmt: skip

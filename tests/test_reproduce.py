@@ -202,6 +202,45 @@ def _table_cells(markdown: str) -> list[str]:
     return [c.strip() for row in rows for c in row.split("|")[2:-1]]
 
 
+def test_tiny_reproduction_end_to_end(tmp_path):
+    """The reproduction CLI's fast check: datasets, one training multirun (BC, one seed, both
+    tasks, tiny sizes), the report with its tables, figures and printed progress. The whole
+    grid, stacked seeds, the reuse of finished runs and the ablation: the slow test below."""
+    tiny = [
+        "algo.hidden_sizes=[32,32]",
+        "experiment.steps=20",
+        "experiment.batch_size=32",
+        "experiment.log_interval=10",
+        "experiment.eval_interval=20",
+        "experiment.eval_goals=4",
+        "experiment.final_eval_goals=8",
+        "experiment.eval_max_steps=20",
+        "experiment.progress=false",
+    ]
+    grid = [
+        "profile.algos=[bc]",
+        "profile.seeds=[0]",
+        "profile.episodes=16",
+        "launcher=basic",
+        "profile.train_overrides=[" + ",".join(f"'{o}'" for o in tiny) + "]",
+    ]
+    output = _reproduce(tmp_path, *grid)
+    results = tmp_path / "results"
+    report = (results / "REPORT.md").read_text()
+    for stem, n_cells in (("table1_in_dist", 3), ("table2_ood", 3), ("table2_ood_halves", 6)):
+        cells = _table_cells((results / f"{stem}.md").read_text())
+        assert len(cells) == n_cells and all(re.fullmatch(NUMBER, c) for c in cells), cells
+    assert "Ours: one seed per cell, so no confidence interval." in report
+    assert "[grid] multirun 1/1 (training): training jobs 1-2 of 2" in output
+    assert re.search(r"in_dist_bc_seed0: success \d+\.\d %, return", output)
+    assert re.search(r"ood_bc_seed0: success \d+\.\d % \(seen \d+\.\d, unseen", output)
+    assert "UserWarning" not in output
+    for figure in ("goal_regions", "training_curves", "trajectories"):
+        png = results / "figures" / f"{figure}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/{figure}.png" in report
+
+
+@pytest.mark.slow  # the whole smoke grid; test_tiny_reproduction_end_to_end is the fast check
 def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
     output = _reproduce(tmp_path)
     results = tmp_path / "results"
@@ -318,7 +357,7 @@ def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
     assert grid.emulated_bf16(p, ["cql"]) == []
 
 
-@pytest.mark.parametrize("what", ["tables", "shifts"])
+@pytest.mark.parametrize("what", ["tables", pytest.param("shifts", marks=pytest.mark.slow)])
 def test_report_only_without_runs_writes_nothing(tmp_path, what):
     results = tmp_path / "results"
     results.mkdir()

@@ -164,6 +164,7 @@ def test_a_stacked_job_writes_each_seeds_single_seed_run(tiny_dataset, tmp_path)
     assert _rows(tmp_path / "iql_seed0") != _rows(tmp_path / "iql_seed1")  # independent seeds
 
 
+@pytest.mark.slow  # the single-seed resume and the member checkpoints above are the fast checks
 def test_a_stacked_job_resumes_bit_identically(tiny_dataset, tmp_path):
     args = ("seeds=[0,1]",)
     full = run(compose_train(tiny_dataset, *args, algo="iql"), tmp_path / "full" / "r_seed0")

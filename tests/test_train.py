@@ -70,12 +70,15 @@ def test_ood_task_reports_each_half(ood_dataset, tmp_path):
     assert "eval_right_success_rate" in read_json(tmp_path / "metrics.json")[1]
 
 
-@pytest.mark.parametrize("algo", [pytest.param("disa_iql", marks=pytest.mark.slow), "cql"])
+@pytest.mark.parametrize(
+    "algo", ["iql", *(pytest.param(a, marks=pytest.mark.slow) for a in ("cql", "disa_iql"))]
+)
 def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tmp_path, algo):
     """Crash at step 130 (last checkpoint 100), restart: bit-identical to an uninterrupted run.
 
-    CQL covers sampled actions (global RNG) and the entropy temperature; DiSA-IQL (slow here)
-    is resumed after a real SIGKILL in test_train_cli.py."""
+    IQL is the fast check (target networks, three optimisers); CQL (slow here) covers sampled
+    actions (global RNG) and the entropy temperature; DiSA-IQL (slow here) is resumed after a
+    real SIGKILL in test_train_cli.py."""
     full = run(compose_train(tiny_dataset, algo=algo), tmp_path / "full")
     crashed = compose_train(tiny_dataset, "experiment.fail_at_step=130", algo=algo)
     with pytest.raises(SimulatedFailure):

@@ -36,6 +36,7 @@ def _wait_for_checkpoint(proc, path: Path, min_step: int, timeout: float = 120) 
 @pytest.mark.parametrize(
     "signum", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)]
 )
+@pytest.mark.slow  # the CLI's resume; test_train's in-process resume is the fast check
 def test_killed_run_resumes_with_the_same_command(tiny_dataset, tmp_path, signum):
     run_dir = tmp_path / "run"
     args = [*tiny_overrides(tiny_dataset, *KILLABLE), f"hydra.run.dir={run_dir}"]
@@ -86,6 +87,7 @@ def test_joblib_multirun_over_two_penalties_writes_a_summary(tiny_dataset, tmp_p
     assert (sweep / "in_dist" / "disa_iql_tv_seed0" / "results.json").exists()
 
 
+@pytest.mark.slow  # another launcher; the joblib multirun above is the fast check
 def test_submitit_local_launcher(tiny_dataset, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     sweep = tmp_path / "sweep"
