@@ -46,6 +46,9 @@ MUTATIONS = [
     ),
 ]
 
+#: the fast tier's files that hold the checks of these parts, collected first so that ``-x``
+#: stops early; ``tests`` then adds every other file (pytest collects each file once)
+FIRST = ["tests/test_env_parity.py", "tests/test_losses.py", "tests/test_penalties.py"]
 FAILED = re.compile(r"^FAILED (\S+?)(?: - |$)", re.MULTILINE)
 
 
@@ -91,10 +94,9 @@ def mutate(path: Path, original: str, mutated: str) -> None:
 def test_fast_tier_fails_on_mutation(name, file, original, mutated, tmp_path):
     copy = scratch_copy(tmp_path / "repo")
     mutate(copy / file, original, mutated)
-    run = fast_tier(copy, "-x", "-n", "2")
-    assert run.returncode == 1, f"{name}: the fast tier did not fail\n{run.stdout[-3000:]}"
-    failed = FAILED.findall(run.stdout)
-    assert failed, run.stdout[-3000:]
+    run = fast_tier(copy, "-x", "-n", "2", *FIRST, "tests")
+    failed = FAILED.findall(run.stdout)  # -x under xdist exits 2 (interrupted) after them
+    assert run.returncode in (1, 2) and failed, f"{name}: not caught\n{run.stdout[-3000:]}"
     (copy / file).write_text((REPO / file).read_text())  # undo: the same tests now pass
     again = fast_tier(copy, *failed)
     assert again.returncode == 0, f"{failed} fail without the mutation\n{again.stdout[-3000:]}"
