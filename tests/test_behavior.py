@@ -249,6 +249,7 @@ def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
     load_behavior_policy(run / "best")
 
 
+@pytest.mark.slow  # a second run of the CLI; the structured configs' typos fail at composition
 def test_behavior_config_typo_is_rejected(tmp_path):
     cmd = [
         sys.executable,

@@ -161,6 +161,7 @@ def test_a_signal_to_the_reproduction_stops_its_child_and_waits_for_it(tmp_path,
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG")
+@pytest.mark.slow  # real SIGKILL of a process tree
 def test_the_child_of_a_killed_reproduction_stops_on_its_own(tmp_path):
     parent, child = _start_parent(tmp_path)
     try:

@@ -84,7 +84,9 @@ def test_checkpoints_keep_two_with_sha256_sidecars(crashed):
     assert not (crashed / LOCK_FILE).exists()  # released on the crash
 
 
-@pytest.mark.parametrize("kind", DAMAGES)
+@pytest.mark.parametrize(
+    "kind", [DAMAGES[0], *(pytest.param(k, marks=pytest.mark.slow) for k in DAMAGES[1:])]
+)  # one resume in the fast tier; every damage is detected in the test below
 def test_damaged_latest_resumes_from_previous(
     tiny_dataset, crashed, uninterrupted, tmp_path, capsys, kind
 ):
@@ -230,6 +232,7 @@ def _hold_lock(run_dir: Path) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.slow  # a second process; the in-process lock tests below are the fast check
 def test_a_second_writer_is_refused_and_a_dead_holder_taken_over(tiny_dataset, tmp_path, capsys):
     run_dir = tmp_path / "run"
     holder = _hold_lock(run_dir)

@@ -182,6 +182,7 @@ def test_a_stacked_job_resumes_bit_identically(tiny_dataset, tmp_path):
         )
 
 
+@pytest.mark.slow  # two more runs; the stacked member checkpoints are checked in-process above
 def test_a_stacked_seed_resumes_alone_and_mixed_steps_are_refused(tiny_dataset, tmp_path):
     crashed = compose_train(tiny_dataset, "seeds=[0,1]", "experiment.fail_at_step=60", algo="bc")
     with pytest.raises(SimulatedFailure):
