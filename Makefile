@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint format bench demo demo-scripted clean
+.PHONY: install test test-all test-mutations lint format bench demo demo-scripted clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,7 +21,10 @@ test: $(STAMP)  ## the fast tier: every module, a tiny end-to-end run of each CL
 	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 test-all: $(STAMP)  ## the full suite (= CI): the fast tier and the slow tests
-	$(PY) -m pytest -q -n $(TEST_JOBS) -m ""
+	$(PY) -m pytest -q -n $(TEST_JOBS) -m "not mutation"
+
+test-mutations: $(STAMP)  ## the fast tier must fail on each of four faults applied to a scratch copy
+	$(PY) -m pytest -q -m mutation tests/test_fast_tier_mutations.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

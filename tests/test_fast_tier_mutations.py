@@ -2,7 +2,8 @@
 copy of the repository, makes the fast tier fail, and the tests that fail pass on the same
 copy without it (so the failure is the mutation's, not the copy's).
 
-Slow (each mutated run goes until its first failure): run by `make test-all` and CI.
+Marked `mutation` (each mutated run goes until its first failure, minutes each): run by
+`make test-mutations`, not by `make test-all` / CI.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def mutate(path: Path, original: str, mutated: str) -> None:
     path.write_text(text.replace(original, mutated))
 
 
-@pytest.mark.slow
+@pytest.mark.mutation
 @pytest.mark.parametrize(
     ("name", "file", "original", "mutated"), MUTATIONS, ids=[m[0] for m in MUTATIONS]
 )
