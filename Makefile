@@ -26,9 +26,10 @@ test-all: $(STAMP)  ## the full suite (= CI): the fast tier and the slow tests
 test-mutations: $(STAMP)  ## the fast tier must fail on each of four faults applied to a scratch copy
 	$(PY) -m pytest -q -m mutation tests/test_fast_tier_mutations.py
 
-lint: $(STAMP)
+lint: $(STAMP)  ## ruff, and the import layering (import-linter: [tool.importlinter] in pyproject.toml)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 
 format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
