@@ -292,7 +292,8 @@ def test_smoke_profile_end_to_end_then_reuse_then_ablation(tmp_path):
         "chi2",
         "wasserstein",
     ]
-    assert all(CELL.match(c.strip()) for r in rows for c in r.split("|")[2:-1])
+    # the smoke profile's ablation has one seed (profile.ablation_seeds): means alone, no CI
+    assert all(re.fullmatch(NUMBER, c.strip()) for r in rows for c in r.split("|")[2:-1]), rows
     assert (results / "figures" / "ablation.png").read_bytes()[:4] == b"\x89PNG"
 
 
