@@ -1,4 +1,5 @@
-# Offline datasets (DESIGN.md 3): python -m disa_iql.data generate [dataset=in_dist|ood] ...
+# Offline datasets (docs/design.md section 4):
+#   python -m disa_iql.data generate [dataset=in_dist|ood] ...
 # One run writes one dataset to ${out_dir}/${dataset.name}; `make datasets` runs both
 # (Hydra multirun over the dataset group). Without a trained behaviour checkpoint, use
 # behavior_source=scripted (the scripted controller). dataset.name must be a plain directory

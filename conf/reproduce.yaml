@@ -1,4 +1,4 @@
-# The paper's tables and the penalty ablation (DESIGN.md 5):
+# The paper's tables and the penalty ablation (docs/design.md sections 7 and 9):
 #   python -m disa_iql.reproduce [profile=default|smoke|paper] [what=tables|ablation]
 # `make reproduce-tables PROFILE=...` and `make ablate-penalties PROFILE=...` call this.
 # Steps: (1) build the profile's datasets that are missing (shipped behaviour checkpoint),

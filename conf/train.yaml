@@ -11,7 +11,7 @@ defaults:
   - task: in_dist
   - algo: disa_iql
   - optional penalty: ${algo}
-  - protocol: standard              # standard | authors (DESIGN.md 7)
+  - protocol: standard              # standard | authors (docs/design.md section 8)
   - optional protocol_algo: ${protocol}_${algo}   # an algorithm's own protocol switches
   - logger: wandb_offline
   - experiment: default

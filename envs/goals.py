@@ -1,4 +1,4 @@
-"""Goal regions of the task (DESIGN.md 2.3): annulus sectors around the start point."""
+"""Goal regions of the task (docs/design.md section 3.5): annulus sectors around the start point."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ GOAL_REGIONS: dict[str, tuple[float, float]] = {
     "right": (-math.pi / 2, math.pi),  # x > 0
     "quarter": (math.pi / 2, math.pi / 2),  # x < 0, y > 0: one 90 degree sector (sector 1)
 }
-#: radii of the goal annulus, m (DESIGN.md 2.3)
+#: radii of the goal annulus, m (docs/design.md section 3.5)
 RADIUS_RANGE: tuple[float, float] = (0.3, 0.8)
 #: width of the evaluation sectors of :func:`goal_sector`, rad
 SECTOR_WIDTH = math.pi / 2

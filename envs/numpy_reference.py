@@ -1,7 +1,7 @@
 """A straightforward per-env NumPy float64 implementation of the soft snake model.
 
 It is the simulator's oracle twin: tests compare the batched torch env with it, and
-``make bench`` uses it as the speed baseline. It follows DESIGN.md 2.2 line by line and
+``make bench`` uses it as the speed baseline. It follows docs/design.md section 2 line by line and
 is deliberately unoptimised (one env, vectorised over body elements only).
 """
 
@@ -40,7 +40,7 @@ class NumpySnake:
         self.reset(np.zeros(2))
 
     def reset(self, goal: np.ndarray) -> None:
-        """Initial pose of DESIGN.md 2.2 with a given goal (m)."""
+        """Initial pose of docs/design.md section 2.7 with a given goal (m)."""
         self.goal = np.asarray(goal, dtype=np.float64)
         self.com = np.zeros(2)
         self.heading = self.p.initial_heading

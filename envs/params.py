@@ -1,4 +1,4 @@
-"""Physical and MDP constants of the soft snake model (DESIGN.md section 2)."""
+"""Physical and MDP constants of the soft snake model (docs/design.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Batched torch dynamics of the soft snake (DESIGN.md 2.1-2.2), no loop over envs or elements.
+"""Batched torch dynamics of the soft snake (docs/design.md section 2), no loop over envs or
+elements.
 
 Notation (B envs, N body elements): ``I0[f] = f @ M`` is the mean-zero running integral along
 the body, ``theta = Theta + I0[kappa]`` the element angles, ``r = I0[(cos, sin) theta]`` the

@@ -80,7 +80,8 @@ def _wrap(x: torch.Tensor) -> torch.Tensor:
 def goal_reward(
     dist: torch.Tensor, dist0: torch.Tensor, err: torch.Tensor, success: torch.Tensor
 ) -> torch.Tensor:
-    """Reward of DESIGN.md 2.3 from distance d, initial distance d0, bearing error, success."""
+    """Reward of docs/design.md section 3.3 from distance d, initial distance d0, bearing error
+    and success."""
     return -(DIST_WEIGHT * dist / dist0 + err.abs() / math.pi) + SUCCESS_BONUS * success
 
 
@@ -133,7 +134,7 @@ class SoftSnakeEnv(EnvBase):
         max_steps: time limit in RL steps (an int >= 1).
         dtype: float dtype of the physics and of every float entry.
         device: torch device.
-        params: physical constants (defaults of DESIGN.md 2.1).
+        params: physical constants (defaults of docs/design.md section 2.1).
         seed: seed of the goal generator (random if None).
         strict_goals: refuse given goals outside the ``radius_range`` annulus.
     """

@@ -1,2 +1,3 @@
 # @package _global_
-# The project's defaults (DESIGN.md 7, last column): this protocol changes nothing.
+# The project's defaults (docs/design.md section 8, column `standard`): this protocol
+# changes nothing.

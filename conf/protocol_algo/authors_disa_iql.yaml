@@ -1,5 +1,6 @@
 # @package _global_
-# The authors' DiSA-IQL (RobustIQLImpl, DESIGN.md 7), on top of conf/protocol/authors.yaml:
+# The authors' DiSA-IQL (RobustIQLImpl, docs/design.md section 8.1), on top of
+# conf/protocol/authors.yaml:
 # - penalty: their "KL" form alpha sqrt(2 / (N + 1)) with every N = 1, i.e. alpha itself
 #   (the count penalty's kl_form and unit_counts);
 # - alpha schedule: alpha_0 (1 - t / 1e6), whatever the number of steps;

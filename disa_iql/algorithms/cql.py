@@ -17,7 +17,7 @@ from disa_iql.validation import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
 
 @dataclass
 class CQLConfig(CriticConfig):
-    """DESIGN.md 4.2: conservative weight 0.5, 50 sampled actions. CQL samples policy
+    """docs/design.md section 5.5: conservative weight 0.5, 50 sampled actions. CQL samples policy
     actions for its log-sum-exp with their density: a bounded-support head is needed, so it
     keeps ``tanh_normal`` (as d3rlpy's and CORL's CQL do)."""
 
@@ -37,8 +37,9 @@ class CQLConfig(CriticConfig):
     temperature: float = 1.0
     alpha_init: float = 1.0
     fixed_alpha: bool = False
-    # the authors' CQL (DESIGN.md 7; docs/protocol.md): the target max_j min_i Q'_i(s', a_j)
-    # over num_random actions a_j ~ pi(.|s'), without the entropy term ...
+    # the authors' CQL (docs/design.md section 8.2; docs/protocol.md): the target
+    # max_j min_i Q'_i(s', a_j) over num_random actions a_j ~ pi(.|s'), without the entropy
+    # term ...
     max_q_backup: bool = False
     # ... and the conservative term scaled by a Lagrange multiplier alpha' (from 1) that
     # ascends on w max(0, gap - lagrange_threshold), so with threshold 0 it only grows

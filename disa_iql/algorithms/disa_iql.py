@@ -23,7 +23,8 @@ class DiSAIQLConfig(IQLConfig):
     name: str = "disa_iql"
     penalty: PenaltyConfig = field(default_factory=CountPenaltyConfig)
     # T_max of alpha_t = alpha_0 max(0, 1 - t / T_max), gradient steps; None: the run's
-    # total_steps (alpha reaches 0 at the end); the authors' code uses 1e6 (DESIGN.md 7)
+    # total_steps (alpha reaches 0 at the end); the authors' code uses 1e6
+    # (docs/design.md section 8.1)
     alpha_horizon: int | None = None
 
 

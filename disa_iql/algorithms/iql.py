@@ -16,21 +16,21 @@ from disa_iql.validation import OPEN_UNIT, POSITIVE, Bound
 
 
 class QEstimate(Enum):
-    """The Q(s, a) of the V loss and the actor's advantage (DESIGN.md 7)."""
+    """The Q(s, a) of the V loss and the actor's advantage (docs/design.md section 8.1)."""
 
     min_target = "min_target"  # min over the target ensemble (IQL, TorchRL)
     mean_online = "mean_online"  # mean of the online ensemble (the authors' DiSA-IQL)
 
 
 class QValueFit(Enum):
-    """What the Q loss regresses on the target (DESIGN.md 7)."""
+    """What the Q loss regresses on the target (docs/design.md section 8.1)."""
 
     per_member = "per_member"  # every ensemble member (IQL, TorchRL)
     ensemble_mean = "ensemble_mean"  # the ensemble mean (the authors' DiSA-IQL)
 
 
 class UpdateOrder(Enum):
-    """How one gradient step updates the three networks (DESIGN.md 7)."""
+    """How one gradient step updates the three networks (docs/design.md section 8.1)."""
 
     joint = "joint"  # one pass, the three losses stepped together (IQL, TorchRL)
     sequential = "sequential"  # Q, then V on the new Q, then the actor on both (the authors')
@@ -38,7 +38,7 @@ class UpdateOrder(Enum):
 
 @dataclass
 class IQLConfig(CriticConfig):
-    """DESIGN.md 4.2: expectile 0.7, inverse temperature 3, Adam 1e-4."""
+    """docs/design.md section 5.5: expectile 0.7, inverse temperature 3, Adam 1e-4."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
         "lr_value": POSITIVE, "expectile": OPEN_UNIT, "temperature": POSITIVE,

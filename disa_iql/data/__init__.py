@@ -1,4 +1,5 @@
-"""Offline datasets (DESIGN.md 3): generation, read-only access, validation, normalisation.
+"""Offline datasets (docs/design.md section 4): generation, read-only access, validation,
+normalisation.
 
 >>> from disa_iql.data import open_dataset
 >>> ds = open_dataset("data/in_dist")            # validated, read-only

@@ -1,4 +1,5 @@
-"""On-disk layout of an offline dataset (DESIGN.md 3): keys, dtypes, shapes, file names.
+"""On-disk layout of an offline dataset (docs/design.md section 4.3): keys, dtypes, shapes,
+file names.
 
 A dataset is a directory holding a tensordict memmap (``TensorDict.load_memmap(path)`` reads
 it: ``meta.json``, one ``<key>.memmap`` file per array, ``next/`` for the ``next`` entries) and

@@ -1,4 +1,4 @@
-"""Dataset statistics (DESIGN.md 3) and the action map to [-1, 1].
+"""Dataset statistics (docs/design.md section 4.4) and the action map to [-1, 1].
 
 ``NormStats`` lives in ``metadata.json["normalization"]``: action bounds, reward range,
 observation mean / std. ``ActionNormalize`` maps replay-buffer actions to [-1, 1]; the reward,

@@ -55,8 +55,8 @@ class FusedCQLLoss(CQLLoss):
     parameters' gradients); dataset-action, policy-action and target Q calls at batch size.
     One reparameterised policy sample serves both ``loss_actor`` and ``loss_actor_bc``.
 
-    Two options reproduce the authors' CQL (d3rlpy's ``CQLImpl``, DESIGN.md 7), both off by
-    default:
+    Two options reproduce the authors' CQL (d3rlpy's ``CQLImpl``, docs/design.md section 8.2),
+    both off by default:
 
     * ``max_q_backup=True``: the target is :math:`\max_j \min_i Q'_i(s', a_j)` over
       ``num_random`` actions :math:`a_j \sim \pi(\cdot|s')`, without the entropy term

@@ -54,11 +54,12 @@ class FusedIQLLoss(IQLLoss):
     ``entropy`` is reported), so the actor, Q and V networks must be the Linear/ReLU MLPs of
     :mod:`disa_iql.networks`.
 
-    Two switches reproduce the authors' DiSA-IQL critic (DESIGN.md 7), both off by default:
-    ``q_estimate="mean_online"`` feeds the mean of the online Q ensemble (detached) to the V
-    loss and the actor's advantage instead of the min of the target ensemble (TorchRL's), and
-    ``qvalue_fit="ensemble_mean"`` regresses the ensemble mean on the target instead of each
-    member (the loss is then one squared error per sample, not a sum over members).
+    Two switches reproduce the authors' DiSA-IQL critic (docs/design.md section 8.1), both off
+    by default: ``q_estimate="mean_online"`` feeds the mean of the online Q ensemble
+    (detached) to the V loss and the actor's advantage instead of the min of the target
+    ensemble (TorchRL's), and ``qvalue_fit="ensemble_mean"`` regresses the ensemble mean on
+    the target instead of each member (the loss is then one squared error per sample, not a
+    sum over members).
 
     Subclasses change the backup through two hooks: :meth:`_needs_next_value_grad` and
     :meth:`_value_shift` (a detached per-sample amount subtracted from V(s') in the Q target and

@@ -20,7 +20,7 @@ class CountPenaltyConfig(PenaltyConfig):
     """``alpha_0`` in reward units (0.1 in the paper); ``num_states``: |S| of the clip
     (ln N / N <= 1/e, so the clip only binds for |S| <= 2); ``log1p``, ``kl_form`` and
     ``unit_counts``: the variants below (the last two are the authors' released code,
-    DESIGN.md 7)."""
+    docs/design.md section 8.1)."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {"num_states": Bound(1.0)}
 

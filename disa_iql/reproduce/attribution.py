@@ -1,5 +1,5 @@
 """The attribution study (``what=attribution``, ``make attribute``): which of the authors'
-released-code choices (DESIGN.md 7) produce their DiSA-IQL gain over IQL.
+released-code choices (docs/design.md section 8) produce their DiSA-IQL gain over IQL.
 
 ``protocol=authors`` (``conf/protocol/authors.yaml`` and, for DiSA-IQL,
 ``conf/protocol_algo/authors_disa_iql.yaml``) makes every choice of :data:`SWITCHES` as the
@@ -34,12 +34,12 @@ from disa_iql.reproduce.tables import format_estimate
 
 @dataclass(frozen=True)
 class Switch:
-    """One row of DESIGN.md 7 as training overrides: ``authors`` sets the released code's
-    choice, ``standard`` the project's; ``penalised_only``: only a penalised algorithm
-    (DiSA-IQL) reads it."""
+    """One row of docs/design.md section 8 as training overrides: ``authors`` sets the
+    released code's choice, ``standard`` the project's; ``penalised_only``: only a penalised
+    algorithm (DiSA-IQL) reads it."""
 
     name: str
-    row: str  # the DESIGN.md 7 row
+    row: str  # the docs/design.md section 8 row
     authors: tuple[str, ...]
     standard: tuple[str, ...]
     penalised_only: bool = False
@@ -51,8 +51,8 @@ TIME_LIMIT = Switch(
     ("preprocess.time_limit=terminal",),
     ("preprocess.time_limit=truncation",),
 )
-#: every switch of ``protocol=authors``, in DESIGN.md 7's order (tests check that applying
-#: all of them to one protocol gives the other)
+#: every switch of ``protocol=authors``, in the order of docs/design.md section 8.1 (tests
+#: check that applying all of them to one protocol gives the other)
 SWITCHES = (
     Switch("penalty", "penalty: alpha sqrt(2 / (N + 1)) with every N = 1 (a constant alpha)",
            ("algo.penalty.kl_form=true", "algo.penalty.unit_counts=true"),
@@ -70,7 +70,8 @@ SWITCHES = (
 )  # fmt: skip
 SWITCH_NAMES = tuple(s.name for s in SWITCHES)
 #: the switches of the authors' CQL (``conf/protocol_algo/authors_cql.yaml``), its own rows
-#: of DESIGN.md 7 beside the shared time limits; the study itself is of IQL and DiSA-IQL
+#: of docs/design.md section 8.2 beside the shared time limits; the study itself is of IQL
+#: and DiSA-IQL
 CQL_SWITCHES = (
     Switch("cql_reward", "CQL rewards r / 50 (their CQL script)",
            ("preprocess.reward=authors_cql",), ("preprocess.reward=scale",)),
@@ -94,7 +95,8 @@ def switches_of(algo: str) -> tuple[Switch, ...]:
 PROTOCOLS = ("authors", "standard")
 
 #: the authors' own fork on our default ``ood`` files (their data handling, 20 000 steps,
-#: lr 3e-4, seeds 0 and 1; DESIGN.md 7), success in %: algorithm -> (all goals, unseen half)
+#: lr 3e-4, seeds 0 and 1; docs/design.md section 8.4), success in %: algorithm ->
+#: (all goals, unseen half)
 AUTHORS_FORK_OOD = {
     "iql": ((95.0, 95.2), (91.0, 91.0)),
     "disa_iql": ((97.2, 98.4), (94.8, 97.8)),
@@ -425,8 +427,9 @@ def write_runs_csv(path: Path, found: list[RowRuns]) -> Path:
 
 
 def switch_table(rows: list[Row]) -> list[str]:
-    """Markdown: each switch, the DESIGN.md 7 row it is, and how a row flips it."""
-    lines = ["| switch | DESIGN.md 7 | authors | standard | read by |", "|---|---|---|---|---|"]
+    """Markdown: each switch, the docs/design.md section 8 row it is, and how a row flips it."""
+    lines = ["| switch | docs/design.md 8.1 | authors | standard | read by |",
+             "|---|---|---|---|---|"]  # fmt: skip
     for s in SWITCHES:
         if not any(r.flipped == s for r in rows):
             continue
@@ -445,12 +448,13 @@ def write_attribution(out: Path, header: list[str], found: list[RowRuns], tasks:
     lines = [
         *header, "## Rows", "",
         "`authors`: `protocol=authors`, every choice of the authors' released code "
-        "(DESIGN.md 7); `standard`: the project's defaults; `authors, <switch> standard`: "
-        "`authors` with that one switch set to the project's choice (`standard, <switch> "
-        "authors`: the reverse). A switch only DiSA-IQL reads leaves its row's IQL runs those "
-        "of the protocol; an `authors + <overrides>` row changes DiSA-IQL only (a hypothesis "
-        "beyond the switches). The gain is DiSA-IQL minus IQL in points, with the 95% bootstrap "
-        "CI over seeds; the change of the gain is a difference of differences.", "",
+        "(docs/design.md section 8); `standard`: the project's defaults; "
+        "`authors, <switch> standard`: `authors` with that one switch set to the project's "
+        "choice (`standard, <switch> authors`: the reverse). A switch only DiSA-IQL reads "
+        "leaves its row's IQL runs those of the protocol; an `authors + <overrides>` row "
+        "changes DiSA-IQL only (a hypothesis beyond the switches). The gain is DiSA-IQL minus "
+        "IQL in points, with the 95% bootstrap CI over seeds; the change of the gain is a "
+        "difference of differences.", "",
         *switch_table(rows), "",
     ]  # fmt: skip
     for task in tasks:

@@ -15,7 +15,7 @@ from disa_iql.reproduce.stats import Estimate
 from envs.goals import GOAL_REGIONS
 from envs.render import draw_rollout, outcome_legend
 
-#: training-data goal region of each task (DESIGN.md 3)
+#: training-data goal region of each task (docs/design.md section 3.6)
 TASK_REGIONS = {"in_dist": "full", "ood": "left"}
 TASK_LABELS = {"in_dist": "in-distribution", "ood": "out-of-distribution"}
 CURVES = (

@@ -1,5 +1,5 @@
-"""The paper's Tables I and II (DESIGN.md 5; 500 test goals each). Column labels are the
-algorithms' own (``AlgorithmSpec.label``)."""
+"""The paper's Tables I and II (docs/design.md section 9; 500 test goals each). Column labels
+are the algorithms' own (``AlgorithmSpec.label``)."""
 
 from __future__ import annotations
 
