@@ -41,7 +41,7 @@ def test_algo_composes_with_design_defaults(algo):
 
 def test_disa_default_penalty_is_its_dataclass_default():
     cfg = _compose("algo=disa_iql").algo
-    assert cfg.penalty.name == "count" and cfg.penalty.alpha_0 == 0.1  # DESIGN.md 4.2
+    assert cfg.penalty.name == "count" and cfg.penalty.alpha_0 == 0.1  # docs/design.md section 5.5
     assert OmegaConf.to_container(cfg.penalty) == OmegaConf.to_container(
         OmegaConf.structured(ALGORITHMS["disa_iql"].config).penalty
     )

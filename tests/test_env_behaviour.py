@@ -1,4 +1,4 @@
-"""Physical behaviour of the simulator in paper mode (DESIGN.md 2.2 expected behaviour)."""
+"""Physical behaviour of the simulator in paper mode (docs/design.md section 2.8)."""
 
 from __future__ import annotations
 

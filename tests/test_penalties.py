@@ -1,4 +1,4 @@
-"""Each penalty against its DESIGN.md 4.1 formula on hand-made batches."""
+"""Each penalty against its docs/design.md section 6.2 formula on hand-made batches."""
 
 from __future__ import annotations
 
