@@ -18,9 +18,9 @@ from disa_iql.validation import Bound
 @dataclass
 class CountPenaltyConfig(PenaltyConfig):
     """``alpha_0`` in reward units (0.1 in the paper); ``num_states``: |S| of the clip
-    (ln N / N <= 1/e, so the clip only binds for |S| <= 2); ``log1p``, ``kl_form`` and
-    ``unit_counts``: the variants below (the last two are the authors' released code,
-    docs/design.md section 8.1)."""
+    (ln N / N <= 1/e, so the clip binds only for |S| < e^(1/e), about 1.44); ``log1p``,
+    ``kl_form`` and ``unit_counts``: the variants below (the last two are the authors'
+    released code, docs/design.md section 8.1)."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {"num_states": Bound(1.0)}
 
