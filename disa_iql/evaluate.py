@@ -135,20 +135,24 @@ def plot_trajectories(
     )
 
 
-def save_evaluation(result: EvalResult, out_dir: str | Path, title: str = "") -> dict[str, Path]:
-    """Write ``metrics.json``, ``trajectories.npz`` (every episode) and ``trajectories.png``,
-    all into a temporary directory in ``out_dir`` first and then renamed into place: a failed
-    write (a full disk) leaves none of them half written."""
+def save_evaluation(
+    result: EvalResult, out_dir: str | Path, title: str = "", figure: bool = True
+) -> dict[str, Path]:
+    """Write ``metrics.json``, ``trajectories.npz`` (every episode) and, with ``figure``,
+    ``trajectories.png``, all into a temporary directory in ``out_dir`` first and then renamed
+    into place: a failed write (a full disk) leaves none of them half written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = {"metrics": "metrics.json", "trajectories": "trajectories.npz",
-             "figure": "trajectories.png"}  # fmt: skip
+    files = {"metrics": "metrics.json", "trajectories": "trajectories.npz"}
+    if figure:
+        files["figure"] = "trajectories.png"
     tmp = Path(tempfile.mkdtemp(prefix=".eval-", dir=out_dir))
     try:
         arrays = {k: v.numpy() for k, v in asdict(result.episodes).items()}
         np.savez_compressed(tmp / files["trajectories"], **arrays)
         write_json(tmp / files["metrics"], result.metrics)
-        plot_trajectories(tmp / files["figure"], result.episodes, title=title)
+        if figure:
+            plot_trajectories(tmp / files["figure"], result.episodes, title=title)
         for name in files.values():
             os.replace(tmp / name, out_dir / name)
     finally:

@@ -43,3 +43,26 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     never modify it; copy it first (``shutil.copytree``) to corrupt or rewrite it.
     """
     return make_tiny_dataset(tmp_path_factory.mktemp("datasets") / "tiny")
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory):
+    """``tiny_run(algo, *overrides)``: the run directory of the tiny training run
+    (``train_helpers.TINY_RUN``) of ``algo`` on ``tiny_dataset``, trained once per session
+    (and xdist worker) for each ``(algo, overrides)``. Read it, never modify it: copy it
+    first (``shutil.copytree``) to resume, damage or rerun it."""
+    from train_helpers import compose_train
+
+    from disa_iql.train.app import run
+
+    runs: dict[tuple[str, ...], Path] = {}
+
+    def get(algo: str, *overrides: str) -> Path:
+        key = (algo, *overrides)
+        if key not in runs:
+            run_dir = tmp_path_factory.mktemp(f"tiny_run_{algo}")
+            run(compose_train(tiny_dataset, *overrides, algo=algo), run_dir)
+            runs[key] = run_dir
+        return runs[key]
+
+    return get

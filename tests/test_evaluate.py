@@ -22,12 +22,21 @@ def _still(td: TensorDictBase) -> TensorDictBase:
 
 @pytest.fixture(scope="module")
 def checkpoint(tiny_dataset, tmp_path_factory):
-    """``latest.pt`` of a 20-step BC run."""
+    """``latest.pt`` of a 20-step BC run (with its figures)."""
     run_dir = tmp_path_factory.mktemp("bc_run")
     keys = ("steps", "log_interval", "eval_interval", "checkpoint_interval")
     short = [f"experiment.{key}={20 if key == 'steps' else 10}" for key in keys]
-    run(compose_train(tiny_dataset, *short, algo="bc"), run_dir)
+    run(compose_train(tiny_dataset, *short, "experiment.figures=true", algo="bc"), run_dir)
     return run_dir / "checkpoints" / LATEST
+
+
+def test_a_run_writes_its_figures(checkpoint):
+    """``experiment.figures=true`` (the default): the curves and the final trajectories;
+    test_train.py checks that ``false`` writes neither."""
+    run_dir = checkpoint.parents[1]
+    for name in ("curves.png", "eval/trajectories.png"):
+        png = (run_dir / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000, name
 
 
 def test_goals_are_a_fixed_prefix_of_the_500():

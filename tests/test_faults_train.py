@@ -53,9 +53,9 @@ def damage(path: Path, kind: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tiny_dataset, tmp_path_factory):
+def uninterrupted(tiny_run):
     """Results of a 200-step BC run without interruption."""
-    return run(compose_train(tiny_dataset, algo="bc"), tmp_path_factory.mktemp("full"))
+    return json.loads((tiny_run("bc") / "results.json").read_text())
 
 
 @pytest.fixture(scope="module")

@@ -144,12 +144,12 @@ def _rows(path):
     return read_json(path / "metrics.json")
 
 
-def test_a_stacked_job_writes_each_seeds_single_seed_run(tiny_dataset, tmp_path):
+def test_a_stacked_job_writes_each_seeds_single_seed_run(tiny_dataset, tiny_run, tmp_path):
     stacked = run(compose_train(tiny_dataset, "seeds=[0,1]", algo="iql"), tmp_path / "iql_seed0")
     assert stacked["seed"] == 0 and stacked["stacked_seeds"] == [0, 1]
     for seed in (0, 1):
-        single_dir = tmp_path / "single" / f"iql_seed{seed}"
-        single = run(compose_train(tiny_dataset, f"seed={seed}", algo="iql"), single_dir)
+        single_dir = tiny_run("iql", *([f"seed={seed}"] if seed else []))
+        single = read_json(single_dir / "results.json")
         run_dir = tmp_path / f"iql_seed{seed}"
         for name in RUN_FILES:
             assert (run_dir / name).is_file(), name

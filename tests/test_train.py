@@ -25,10 +25,9 @@ RUN_FILES = [
     f"checkpoints/{LATEST}",
     "eval/metrics.json",
     "eval/trajectories.npz",
-    "eval/trajectories.png",
     "results.json",
-    "curves.png",
 ]
+FIGURES = ["eval/trajectories.png", "curves.png"]  # unless experiment.figures=false
 METRICS = {"success_rate", "average_return", "average_steps", "final_distance"}
 
 
@@ -39,22 +38,24 @@ def ood_dataset(tmp_path_factory):
 
 
 @pytest.mark.parametrize("algo", ["bc", "cql", "iql", "disa_iql"])
-def test_each_algorithm_trains_and_writes_results(tiny_dataset, tmp_path, algo):
-    results = run(compose_train(tiny_dataset, algo=algo), tmp_path)
+def test_each_algorithm_trains_and_writes_results(tiny_run, algo):
+    run_dir = tiny_run(algo)
+    results = read_json(run_dir / "results.json")
     for name in RUN_FILES:
-        assert (tmp_path / name).is_file(), name
+        assert (run_dir / name).is_file(), name
+    for name in FIGURES:  # experiment.figures=false (test_evaluate.py checks them written)
+        assert not (run_dir / name).exists(), name
     # the full-annulus data covers every evaluation goal: all of them are seen
     assert set(results["metrics"]) == METRICS | {f"seen_{m}" for m in METRICS}
     assert results["metrics"]["seen_success_rate"] == results["metrics"]["success_rate"]
     assert all(torch.isfinite(torch.tensor(list(results["final_losses"].values()))))
-    rows = read_json(tmp_path / "metrics.json")
+    rows = read_json(run_dir / "metrics.json")
     assert [r["step"] for r in rows] == [50, 100, 150, 200]
     assert "eval_success_rate" in rows[-1] and any(k.startswith("loss_") for k in rows[-1])
-    assert read_json(tmp_path / "results.json") == results
-    assert load_checkpoint(tmp_path / "checkpoints" / LATEST)["step"] == 200
+    assert load_checkpoint(run_dir / "checkpoints" / LATEST)["step"] == 200
     if algo == "disa_iql":  # the count penalty: counts fitted on the dataset, T_max = steps
         assert results["counts"]["median_count"] > 1
-        assert read_json(tmp_path / "config.json")["algo"]["total_steps"] == 200
+        assert read_json(run_dir / "config.json")["algo"]["total_steps"] == 200
         # alpha_0 (1 - t / T_max) with t = 199 at the last of T_max = 200 updates
         assert rows[-1]["alpha"] == pytest.approx(0.1 / 200)
 
@@ -73,13 +74,14 @@ def test_ood_task_reports_each_half(ood_dataset, tmp_path):
 @pytest.mark.parametrize(
     "algo", ["iql", *(pytest.param(a, marks=pytest.mark.slow) for a in ("cql", "disa_iql"))]
 )
-def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tmp_path, algo):
+def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tiny_run, tmp_path, algo):
     """Crash at step 130 (last checkpoint 100), restart: bit-identical to an uninterrupted run.
 
     IQL is the fast check (target networks, three optimisers); CQL (slow here) covers sampled
     actions (global RNG) and the entropy temperature; DiSA-IQL (slow here) is resumed after a
     real SIGKILL in test_train_cli.py."""
-    full = run(compose_train(tiny_dataset, algo=algo), tmp_path / "full")
+    full_dir = tiny_run(algo)
+    full = read_json(full_dir / "results.json")
     crashed = compose_train(tiny_dataset, "experiment.fail_at_step=130", algo=algo)
     with pytest.raises(SimulatedFailure):
         run(crashed, tmp_path / "resumed")
@@ -87,13 +89,15 @@ def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tmp_path, algo
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / LATEST)["step"] == 100
     resumed = run(compose_train(tiny_dataset, algo=algo), tmp_path / "resumed")
     assert resumed["resumed_from"] == 100
+    assert read_json(tmp_path / "resumed" / "results.json") == resumed  # returned as written
     assert resumed["metrics"] == full["metrics"]
     assert resumed["final_losses"] == full["final_losses"]
-    assert read_json(tmp_path / "resumed/metrics.json") == read_json(tmp_path / "full/metrics.json")
+    assert read_json(tmp_path / "resumed/metrics.json") == read_json(full_dir / "metrics.json")
 
 
-def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tmp_path):
-    first = run(compose_train(tiny_dataset, algo="bc"), tmp_path)
+def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tiny_run, tmp_path):
+    shutil.copytree(tiny_run("bc"), tmp_path, dirs_exist_ok=True)
+    first = read_json(tmp_path / "results.json")
     assert run(compose_train(tiny_dataset, algo="bc"), tmp_path) == first
     # records restored without the checkpoint (results/runs/): kept for the same config only
     shutil.rmtree(tmp_path / "checkpoints")

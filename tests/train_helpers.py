@@ -27,8 +27,9 @@ TINY_RUN = [
     "experiment.eval_interval=100",
     "experiment.eval_goals=8",
     "experiment.final_eval_goals=16",
-    "experiment.eval_max_steps=40",
+    "experiment.eval_max_steps=20",
     "experiment.checkpoint_interval=50",
+    "experiment.figures=false",  # the PNGs: test_each_algorithm_trains_and_writes_results
 ]
 CQL_FAST = "algo.num_random=4"
 

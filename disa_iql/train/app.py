@@ -11,6 +11,7 @@ restores it from ``run_dir/checkpoints/latest.pt``), trains, evaluates and write
     run_dir/.lock                         while a run writes the directory (lock.py)
     run_dir/eval/                         final evaluation: metrics.json, trajectories.npz/.png
     run_dir/curves.png                    periodic evaluations against steps
+                                          (the PNGs unless experiment.figures=false)
     run_dir/results.json                  final metrics, losses, timings
     run_dir/wandb/                        offline wandb run (unless logger.wandb=disabled)
 

@@ -105,6 +105,9 @@ class ExperimentConfig:
     eval_max_steps: int = 150
     checkpoint_interval: int = 1_000
     progress: bool = True
+    # the run's PNGs (curves.png, eval/trajectories.png); false: its numbers and
+    # eval/trajectories.npz only (sweeps whose reports draw their own figures, tests)
+    figures: bool = True
     # when set, every Adam learning rate of the algorithm (its ``lr_*`` keys), e.g. a shorter
     # schedule with a larger step size; ``None`` keeps the algo config's own rates
     learning_rate: float | None = None
@@ -177,7 +180,7 @@ class TrainConfig:
 
 #: keys that may change between a run and its resumption
 RUNTIME_KEYS = ("logger", "device", "threads", "resume", "retrain", "seeds", "experiment.progress",
-                "experiment.fail_at_step", "experiment.max_loss")  # fmt: skip
+                "experiment.figures", "experiment.fail_at_step", "experiment.max_loss")  # fmt: skip
 
 
 def seed_run_dirs(output_dir: Path, seed: int, seeds: list[int]) -> list[Path]:

@@ -209,11 +209,14 @@ class SeedRun:
     def write_results(
         self, result: EvalResult, timing: dict[str, float], stacked: list[int] | None
     ) -> dict[str, Any]:
-        """The evaluation files, the curves figure and ``results.json``; returns the results."""
+        """The evaluation files, the figures (``experiment.figures``) and ``results.json``;
+        returns the results."""
         cfg, name = self.cfg, self.name
-        save_evaluation(result, self.run_dir / "eval",
-                        title=f"{name}: success {result.metrics['success_rate']:.1%}")  # fmt: skip
-        plot_training_curves(self.run_dir / "curves.png", self.table.rows, title=name)
+        figures = cfg.experiment.figures
+        title = f"{name}: success {result.metrics['success_rate']:.1%}"
+        save_evaluation(result, self.run_dir / "eval", title=title, figure=figures)
+        if figures:
+            plot_training_curves(self.run_dir / "curves.png", self.table.rows, title=name)
         last_losses = next(
             (r for r in reversed(self.table.rows) if any(k.startswith("loss_") for k in r)), {}
         )
