@@ -135,17 +135,18 @@ def test_float32_stays_close_to_float64_over_60_steps():
     assert drift < 1e-4, f"float32 COM drift {drift:.2e} m over 60 steps"
 
 
-@pytest.mark.parametrize("b2, speed_rtol, turn_rtol", [(0.0, 0.01, None), (1.0, 0.015, 0.05)])
-def test_time_step_convergence(b2, speed_rtol, turn_rtol):
-    """dt = 0.05 s and dt = 0.001 s give the same gait: speed within ~1 %, turn rate within 5 %."""
+def test_time_step_convergence():
+    """dt = 0.05 s and dt = 0.001 s give the same gait: speed within ~1 %, turn rate within 5 %.
+    Two envs in one batch (a batch costs what one env does): straight (b2 = 0; speed within
+    1 %) and turning (b2 = 1; speed within 1.5 %, turn rate within 5 %)."""
     fine = dataclasses.replace(SnakeParams(), n_substeps=1000)
-    actions = paper_action(b=(0.0, b2, 0.0, 0.0), steps=12)
-    coarse = rollout(SoftSnakeEnv(1, dtype=torch.float64), actions)
-    exact = rollout(SoftSnakeEnv(1, dtype=torch.float64, params=fine), actions)
-    speed = (coarse["com"][-1] - coarse["com"][5]).norm() / 7
-    speed_fine = (exact["com"][-1] - exact["com"][5]).norm() / 7
-    assert speed.item() == pytest.approx(speed_fine.item(), rel=speed_rtol)
-    if turn_rtol is not None:
-        turn = coarse["heading"][-1] - coarse["heading"][5]
-        turn_fine = exact["heading"][-1] - exact["heading"][5]
-        assert turn.item() == pytest.approx(turn_fine.item(), rel=turn_rtol)
+    actions = torch.cat([paper_action(b=(0.0, b2, 0.0, 0.0), steps=12) for b2 in (0.0, 1.0)], 1)
+    coarse = rollout(SoftSnakeEnv(2, dtype=torch.float64), actions)
+    exact = rollout(SoftSnakeEnv(2, dtype=torch.float64, params=fine), actions)
+    speed = (coarse["com"][-1] - coarse["com"][5]).norm(dim=-1) / 7
+    speed_fine = (exact["com"][-1] - exact["com"][5]).norm(dim=-1) / 7
+    for env, rtol in ((0, 0.01), (1, 0.015)):
+        assert speed[env].item() == pytest.approx(speed_fine[env].item(), rel=rtol), env
+    turn = coarse["heading"][-1, 1] - coarse["heading"][5, 1]
+    turn_fine = exact["heading"][-1, 1] - exact["heading"][5, 1]
+    assert turn.item() == pytest.approx(turn_fine.item(), rel=0.05)
