@@ -11,6 +11,7 @@ import time
 
 import pytest
 import torch
+from cli_helpers import IN_PROCESS, SUBPROCESS, run_cli
 from tensordict import TensorDict
 
 from disa_iql.behavior.backstep import ForwardEpisode, backstep_transitions, reversal_error
@@ -181,28 +182,35 @@ TINY_BEHAVIOR = {
 }
 
 
+def behavior_args(run, **overrides) -> list[str]:
+    """The arguments of ``python -m disa_iql.behavior`` with the tiny settings, ``overrides``
+    as key=value."""
+    settings = {**TINY_BEHAVIOR, **{k.replace("__", "."): v for k, v in overrides.items()}}
+    return [f"hydra.run.dir={run}", *(f"{key}={value}" for key, value in settings.items())]
+
+
 def behavior_command(run, **overrides) -> list[str]:
     """``python -m disa_iql.behavior`` with the tiny settings, ``overrides`` as key=value."""
-    settings = {**TINY_BEHAVIOR, **{k.replace("__", "."): v for k, v in overrides.items()}}
-    args = [f"{key}={value}" for key, value in settings.items()]
-    return [sys.executable, "-m", "disa_iql.behavior", f"hydra.run.dir={run}", *args]
+    return [sys.executable, "-m", "disa_iql.behavior", *behavior_args(run, **overrides)]
 
 
-def test_behavior_cli_smoke(tmp_path):
+# SUBPROCESS (slow): the same command in a new process; the in-process run is the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_behavior_cli_smoke(tmp_path, capsys, in_process):
     """The Hydra entry point trains a tiny SAC+BER policy and writes its run directory."""
     run = tmp_path / "run"
-    cmd = behavior_command(
+    args = behavior_args(
         run,
-        behavior__total_env_steps=960,
-        behavior__warmup_env_steps=320,
+        behavior__total_env_steps=480,  # 30 iterations of 16 envs, evaluated twice: each
+        behavior__warmup_env_steps=160,  # evaluation is 150 env steps, most of the time
         behavior__updates_per_iteration=2,
-        behavior__eval_every_env_steps=480,
+        behavior__eval_every_env_steps=240,
         behavior__eval_goals=16,
         export_dir=tmp_path / "export",
     )
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "best success rate" in proc.stdout
+    result = run_cli(in_process, "disa_iql.behavior", args, capsys)
+    assert result.code == 0, result.err[-2000:]
+    assert "best success rate" in result.out
     for name in (
         "config.json",
         "code_version.json",
@@ -214,7 +222,7 @@ def test_behavior_cli_smoke(tmp_path):
         assert (run / name).exists(), name
     assert (tmp_path / "export" / "policy.pt").exists()
     rows = json.loads((run / "metrics.json").read_text())
-    assert len(rows) == 2 and rows[-1]["env_steps"] == 960
+    assert len(rows) == 2 and rows[-1]["env_steps"] == 480
     assert math.isfinite(rows[-1]["success_rate"])
 
 
@@ -249,15 +257,10 @@ def test_behavior_cli_ctrl_c_stops_cleanly(tmp_path):
     load_behavior_policy(run / "best")
 
 
-@pytest.mark.slow  # a second run of the CLI; the structured configs' typos fail at composition
-def test_behavior_config_typo_is_rejected(tmp_path):
-    cmd = [
-        sys.executable,
-        "-m",
-        "disa_iql.behavior",
-        f"hydra.run.dir={tmp_path}",
-        "behavior.n_env=3",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0
-    assert "n_env" in proc.stderr
+# SUBPROCESS (slow): the same command in a new process; the in-process run is the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_behavior_config_typo_is_rejected(tmp_path, capsys, in_process):
+    args = [f"hydra.run.dir={tmp_path}", "behavior.n_env=3"]
+    result = run_cli(in_process, "disa_iql.behavior", args, capsys)
+    assert result.code != 0
+    assert "n_env" in result.err

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_helpers import IN_PROCESS, SUBPROCESS, run_cli
 from data_helpers import make_tiny_dataset, writable_copy
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
@@ -194,15 +195,14 @@ def test_missing_checkpoint_error_names_the_fix(tmp_path):
         checkpoint_source(tmp_path / "nope")
 
 
-def test_info_cli_prints_summary_and_png(tiny_dataset, tmp_path):
+# SUBPROCESS (slow): the same command in a new process; the in-process run is the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_info_cli_prints_summary_and_png(tiny_dataset, tmp_path, capsys, in_process):
     png = tmp_path / "goals.png"
-    out = subprocess.run(
-        [sys.executable, "-m", "disa_iql.data", "info", str(tiny_dataset), "--png", str(png)],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=REPO,
-    ).stdout
+    args = ["info", str(tiny_dataset), "--png", str(png)]
+    result = run_cli(in_process, "disa_iql.data", args, capsys, cwd=REPO)
+    assert result.code == 0, result.err[-2000:]
+    out = result.out
     for word in ("episodes", "transitions", "success rate", "episode length", "return"):
         assert word in out
     assert png.stat().st_size > 1000

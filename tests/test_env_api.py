@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from cli_helpers import IN_PROCESS, SUBPROCESS, run_cli
 from gymnasium.utils.env_checker import check_env
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
@@ -228,15 +227,15 @@ def test_gymnasium_matches_torchrl_physics():
         assert reward == pytest.approx(td["reward"].item(), abs=1e-12)
 
 
-def test_demo_cli_writes_figure_and_summary(tmp_path):
+# SUBPROCESS (slow): the same command in a new process; the in-process run is the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_demo_cli_writes_figure_and_summary(tmp_path, capsys, in_process):
     out = tmp_path / "demo"
-    proc = subprocess.run(
-        [sys.executable, "-m", "envs.demo", "--n-goals", "4", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert "success_rate" in proc.stdout
+    # one goal (the default seed's is reached in 11 steps): episodes of unreached goals run
+    # 150 steps, and the checks below hold for any number of goals
+    result = run_cli(in_process, "envs.demo", ["--n-goals", "1", "--out", str(out)], capsys)
+    assert result.code == 0, result.err[-2000:]
+    assert "success_rate" in result.out
     assert (out / "trajectories.png").stat().st_size > 10_000
     assert (out / "summary.json").exists()
 

@@ -1,5 +1,6 @@
 """docs/extending.md's plugin package, written from the doc's own code blocks to a directory
-outside the repository, selected on the command line of the real apps."""
+outside the repository, selected on the command line of the real apps (the training app in
+this process, and in subprocesses as a user runs it in the slow tier)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from cli_helpers import IN_PROCESS, SUBPROCESS, plugin_loaded, registry_state, run_module
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "extending.md"
@@ -27,7 +29,8 @@ def write_plugin(where: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def plugin_env(tmp_path_factory) -> dict[str, str]:
+def plugin_dir(tmp_path_factory) -> Path:
+    """The directory holding the doc's package ``my_zoo``."""
     where = tmp_path_factory.mktemp("user_code")
     files = write_plugin(where)
     assert {
@@ -36,7 +39,13 @@ def plugin_env(tmp_path_factory) -> dict[str, str]:
         "my_zoo/td3_bc.py",
         "my_zoo/tasks.py",
     } <= set(files)
-    path = os.pathsep.join([str(where), str(ROOT), os.environ.get("PYTHONPATH", "")])
+    return where
+
+
+@pytest.fixture(scope="module")
+def plugin_env(plugin_dir) -> dict[str, str]:
+    """The environment of a subprocess app that loads ``my_zoo``."""
+    path = os.pathsep.join([str(plugin_dir), str(ROOT), os.environ.get("PYTHONPATH", "")])
     return {**os.environ, "PYTHONPATH": path, "DISA_IQL_PLUGINS": "my_zoo",
             "WANDB_SILENT": "true"}  # fmt: skip
 
@@ -49,7 +58,7 @@ def _run(args: list[str], env: dict[str, str], cwd: Path) -> str:
     return output
 
 
-#: a few seconds per run: tiny nets, few steps and goals
+#: a few seconds per run: tiny nets, few steps and goals, short evaluation episodes
 COMMON = [
     "experiment=smoke",
     "experiment.steps=40",
@@ -58,35 +67,75 @@ COMMON = [
     "experiment.eval_interval=20",
     "experiment.eval_goals=4",
     "experiment.final_eval_goals=6",
+    "experiment.eval_max_steps=10",
     "experiment.progress=false",
     "algo.hidden_sizes=[32,32]",
     "logger=csv",
 ]
 
 
-def test_user_algorithm_and_task_train_from_the_command_line(plugin_env, tiny_dataset, tmp_path):
+# SUBPROCESS (slow): the same command as a user runs it, the plugin imported by the new
+# process from DISA_IQL_PLUGINS and PYTHONPATH; the in-process run is the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_user_algorithm_and_task_train_from_the_command_line(
+    plugin_dir, plugin_env, tiny_dataset, tmp_path, capsys, monkeypatch, in_process
+):
     sweep = tmp_path / "sweep"
-    _run(
-        [
-            "-m",
-            "disa_iql.train",
-            "-m",
-            "algo=td3_bc",
-            "task=ood_unseen",
-            f"task.dataset={tiny_dataset}",
-            *COMMON,
-            "task.goal_region=full",
-            f"hydra.sweep.dir={sweep}",
-        ],
-        plugin_env,
-        tmp_path,
-    )
+    args = ["-m", "algo=td3_bc", "task=ood_unseen", f"task.dataset={tiny_dataset}", *COMMON,
+            "task.goal_region=full", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    if in_process:  # joblib's launcher runs a single job at a time in this process
+        with plugin_loaded(plugin_dir, "my_zoo", monkeypatch):
+            result = run_module("disa_iql.train", [*args, "hydra.launcher.n_jobs=1"], capsys,
+                                cwd=tmp_path, env={"WANDB_SILENT": "true"})  # fmt: skip
+        assert result.code == 0, result.output[-4000:]
+    else:
+        _run(["-m", "disa_iql.train", *args], plugin_env, tmp_path)
     td3 = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "results.json").read_text())
     assert td3["algo"] == "td3_bc" and td3["penalty"] is None and td3["steps"] == 40
     assert "loss_actor" in td3["final_losses"] and "loss_qvalue" in td3["final_losses"]
     assert "left_success_rate" not in td3["metrics"]  # the task's own evaluation settings
     config = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "config.json").read_text())
     assert config["task"]["eval_goal_region"] == "right" and config["algo"]["alpha"] == 2.5
+
+
+def _names(repo: dict, prefix: str = "") -> set[str]:
+    """Every config path of a ConfigStore repository (``task/ood_unseen.yaml``, ...)."""
+    names = set()
+    for key, value in repo.items():
+        names |= _names(value, f"{prefix}{key}/") if isinstance(value, dict) else {prefix + key}
+    return names
+
+
+def test_a_plugin_loaded_in_process_leaves_no_registration_behind(plugin_dir, monkeypatch):
+    """What the in-process run above registers is gone afterwards: no other test of the
+    worker sees the plugin's algorithm, penalty, task or modules."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import MissingConfigException
+    from omegaconf import OmegaConf
+
+    from disa_iql.algorithms import ALGORITHMS
+    from disa_iql.penalties import PENALTY_REGISTRY
+    from disa_iql.train.app import CONFIG_DIR
+
+    before = registry_state()
+    plugin = {"algo/td3_bc.yaml", "penalty/inverse_count.yaml", "task/ood_unseen.yaml"}
+    assert not plugin & _names(before["config_store"])
+    with plugin_loaded(plugin_dir, "my_zoo", monkeypatch):
+        during = registry_state()
+        assert "td3_bc" in ALGORITHMS and "inverse_count" in PENALTY_REGISTRY
+        assert plugin <= _names(during["config_store"])
+        assert {"my_zoo", "my_zoo.td3_bc"} <= set(sys.modules)
+    after = registry_state()
+    assert after["algorithms"] == before["algorithms"]
+    assert after["penalties"] == before["penalties"]
+    assert _names(after["config_store"]) == _names(before["config_store"])
+    assert not any(m == "my_zoo" or m.startswith("my_zoo.") for m in sys.modules)
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        for override in ("algo=td3_bc", "task=ood_unseen"):
+            with pytest.raises(MissingConfigException, match="Could not find"):
+                compose("train", [override])
+        # the penalty group is optional: an unknown penalty leaves algo.penalty unset
+        assert OmegaConf.is_missing(compose("train", ["penalty=inverse_count"]).algo, "penalty")
 
 
 @pytest.mark.slow  # another run of the same plugin path as the test above

@@ -4,11 +4,12 @@ before any work with one line naming the key, its range and the fix."""
 from __future__ import annotations
 
 import pytest
+from cli_helpers import IN_PROCESS, SUBPROCESS, run_cli
 
 from disa_iql.errors import ConfigError
 from disa_iql.train.app import run
 from disa_iql.validation import HALF_OPEN_UNIT, OPEN_UNIT, POSITIVE, Bound
-from tests.train_helpers import compose_train, tiny_overrides, train_cli
+from tests.train_helpers import compose_train, tiny_overrides
 
 #: (algo, override, message fragment)
 BAD_VALUES = [
@@ -88,16 +89,17 @@ def test_bound(bound, inside, outside, text):
     assert str(bound) == text
 
 
-@pytest.mark.slow  # test_train_cli's config error is the fast check of the one-line CLI error
-def test_cli_prints_one_line_not_a_traceback(tiny_dataset, tmp_path):
-    proc = train_cli(tiny_overrides(tiny_dataset, "algo.expectile=1.5"), tmp_path,
-                     full_error=False)  # fmt: skip
-    output = proc.communicate(timeout=120)[0]
-    assert proc.returncode == 2 and "Traceback" not in output
-    assert "error: algo.expectile=1.5 is out of range" in output
-    proc = train_cli(tiny_overrides(tiny_dataset, "algo.expectile=1.5"), tmp_path)
-    output = proc.communicate(timeout=120)[0]
-    assert proc.returncode != 0 and "Traceback" in output  # HYDRA_FULL_ERROR=1: the trace
+# SUBPROCESS (slow): the same commands in new processes; the in-process runs are the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+def test_cli_prints_one_line_not_a_traceback(tiny_dataset, tmp_path, capsys, in_process):
+    args = tiny_overrides(tiny_dataset, "algo.expectile=1.5")
+    env = {"WANDB_SILENT": "true", "HYDRA_FULL_ERROR": "0"}
+    result = run_cli(in_process, "disa_iql.train", args, capsys, cwd=tmp_path, env=env)
+    assert result.code == 2 and "Traceback" not in result.output
+    assert "error: algo.expectile=1.5 is out of range" in result.output
+    env["HYDRA_FULL_ERROR"] = "1"
+    result = run_cli(in_process, "disa_iql.train", args, capsys, cwd=tmp_path, env=env)
+    assert result.code != 0 and "Traceback" in result.output  # HYDRA_FULL_ERROR=1: the trace
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import IN_PROCESS, SUBPROCESS, run_cli
 from data_helpers import edit_metadata, make_tiny_dataset, writable_copy
 from hydra import compose, initialize_config_dir
 
@@ -24,6 +25,9 @@ from disa_iql.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
+#: a dataset written over another where only the write matters, not its contents (a second
+#: instead of six for the tiny dataset)
+SMALL = {"n_episodes": 8, "max_steps": 10}
 
 
 def snapshot(root: Path) -> dict[str, bytes | None]:
@@ -268,7 +272,7 @@ def test_overwrite_replaces_a_damaged_dataset(tiny_dataset, tmp_path):
     """A dataset of ours, even corrupted, may still be regenerated with overwrite=True."""
     copy = writable_copy(tiny_dataset, tmp_path / "ds")
     (copy / "action.memmap").write_bytes(b"garbage")
-    make_tiny_dataset(copy, overwrite=True, seed=2)
+    make_tiny_dataset(copy, overwrite=True, seed=2, **SMALL)
     assert open_dataset(copy).metadata["seed"] == 2
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
 
@@ -289,11 +293,10 @@ CLI_FAULTS = {
 }
 
 
-@pytest.mark.parametrize(
-    "name",
-    [n if n == "info: no dataset" else pytest.param(n, marks=pytest.mark.slow) for n in CLI_FAULTS],
-)  # one CLI run in the fast tier; each fault itself is checked in-process above
-def test_cli_expected_errors_print_one_line(tmp_path, name):
+# SUBPROCESS (slow): the same commands in new processes; the in-process runs are the fast check
+@pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
+@pytest.mark.parametrize("name", list(CLI_FAULTS))
+def test_cli_expected_errors_print_one_line(tmp_path, capsys, name, in_process):
     args, message = CLI_FAULTS[name]
     (tmp_path / "out" / "in_dist").mkdir(parents=True)
     (tmp_path / "out" / "in_dist" / "notes.txt").write_text("mine")
@@ -304,16 +307,10 @@ def test_cli_expected_errors_print_one_line(tmp_path, name):
     before = snapshot(tmp_path)
     hydra = ["behavior_source=scripted", f"hydra.run.dir={tmp_path}/run", "progress=false"]
     argv = [a.format(tmp=tmp_path) for a in args] + (hydra if args[0] == "generate" else [])
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    proc = subprocess.run(
-        [sys.executable, "-m", "disa_iql.data", *argv],
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-        env=env,
-    )
-    lines = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2, proc.stderr
+    result = run_cli(in_process, "disa_iql.data", argv, capsys, cwd=REPO,
+                     env={"HYDRA_FULL_ERROR": None})  # fmt: skip
+    lines = result.err.strip().splitlines()
+    assert result.code == 2, result.err
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
     after = {k: v for k, v in snapshot(tmp_path).items() if not k.startswith("run")}
     assert after == before
@@ -364,7 +361,7 @@ def test_kill_during_publish_loses_nothing(tiny_dataset, tmp_path, kill_at):
         assert snapshot(ds) == before
     else:  # the new dataset is in place
         assert open_dataset(ds).metadata["seed"] == 5
-    make_tiny_dataset(ds, overwrite=True, seed=6)  # the next write cleans the leftovers up
+    make_tiny_dataset(ds, overwrite=True, seed=6, **SMALL)  # the next write cleans leftovers up
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
     assert open_dataset(ds).metadata["seed"] == 6
 
@@ -382,7 +379,7 @@ def test_exception_between_renames_restores_the_old_dataset(tiny_dataset, tmp_pa
 
     monkeypatch.setattr(writer_module, "_rename", failing_rename)
     with pytest.raises(OSError, match="injected"):
-        make_tiny_dataset(ds, overwrite=True, seed=5)
+        make_tiny_dataset(ds, overwrite=True, seed=5, **SMALL)
     assert snapshot(ds) == before
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
 
@@ -398,11 +395,11 @@ def test_leftover_of_an_older_writer_is_restored_then_cleaned(tiny_dataset, tmp_
     with pytest.warns(UserWarning, match="restored"):
         open_dataset(ds)
     assert snapshot(ds) == before
-    make_tiny_dataset(ds, overwrite=True, seed=1)
+    make_tiny_dataset(ds, overwrite=True, seed=1, **SMALL)
     assert partial.exists()  # recent: its writer might still be running
     old = time.time() - 2 * writer_module.UNLOCKED_STALE_S
     os.utime(partial, (old, old))
-    make_tiny_dataset(ds, overwrite=True, seed=2)
+    make_tiny_dataset(ds, overwrite=True, seed=2, **SMALL)
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
 
 
