@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, ClassVar, Protocol
@@ -145,11 +146,15 @@ class Algorithm:
                   if isinstance(t, torch.Tensor) and t.is_floating_point()]  # fmt: skip
         return bool(torch.cat(floats).isfinite().all()) if floats else True
 
-    def _forward(self, batch: TensorDictBase) -> TensorDictBase:
+    def _autocast(self) -> AbstractContextManager:
+        """bf16 autocast on the loss's device with ``matmul_dtype``, else a no-op."""
         if self.matmul_dtype is None:
-            return self.loss(batch)
+            return nullcontext()
         device = next(self.loss.parameters()).device.type
-        with torch.autocast(device, dtype=self.matmul_dtype):
+        return torch.autocast(device, dtype=self.matmul_dtype)
+
+    def _forward(self, batch: TensorDictBase) -> TensorDictBase:
+        with self._autocast():
             return self.loss(batch)
 
     def _step(self, loss: torch.Tensor) -> None:
