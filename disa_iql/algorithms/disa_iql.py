@@ -30,15 +30,30 @@ class DiSAIQLConfig(IQLConfig):
 
 def build_disa_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
     """DiSA-IQL with ``cfg["penalty"]``; alpha_t anneals over ``alpha_horizon`` (default:
-    ``total_steps``) gradient steps,
-    stepped by :class:`~disa_iql.losses.AlphaSchedule` after the target update."""
+    ``total_steps``) gradient steps, stepped by :class:`~disa_iql.losses.AlphaSchedule` after
+    the target update; a penalty's own networks are trained with the others
+    (:func:`add_penalty_networks`)."""
     kwargs = dict(cfg["penalty"])
     penalty = make_penalty(kwargs.pop("name"), **kwargs)
     horizon = cfg["alpha_horizon"] or cfg["total_steps"]
     algo = build_iql_loss(cfg, obs_dim, act_dim, DiSAIQLLoss, penalty=penalty,
                           total_steps=horizon)  # fmt: skip
     algo.schedules = (*algo.schedules, AlphaSchedule(algo.loss))
+    add_penalty_networks(algo, cfg["lr_qvalue"])
     return algo
+
+
+def add_penalty_networks(algo: Algorithm, lr: float) -> None:
+    """Train the penalty's own networks (the ``ensemble`` kind's critics), if it has any:
+    their parameters as the Adam group ``penalty`` at ``lr`` (the critics' ``lr_qvalue``)
+    and, in the sequential update order, their ``loss_*`` terms stepped first."""
+    penalty = algo.loss.penalty
+    params = list(penalty.parameters())
+    if not params:
+        return
+    algo.optimizer.add_param_group({"params": params, "lr": lr, "name": "penalty"})
+    if algo.sequential_terms:
+        algo.sequential_terms = (*penalty.loss_terms, *algo.sequential_terms)
 
 
 SPEC = register_algorithm(DiSAIQLConfig, build_disa_iql, label="DiSA-IQL", color="tab:red")

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import functools
+from copy import deepcopy
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torch import Tensor
+from torch import Tensor, nn
 
+from disa_iql.losses.functional import cat_keys
 from disa_iql.losses.iql import FusedIQLLoss
 from disa_iql.penalties import Penalty, PenaltyInputs, make_penalty
 
@@ -29,6 +32,13 @@ class DiSAIQLLoss(FusedIQLLoss):
 
     The public :meth:`actor_loss`, :meth:`qvalue_loss` and :meth:`value_loss` return the
     penalised terms (each from one fused pass); ``IQLLoss``'s own would be plain IQL.
+
+    A penalty with critics of its own (``requires_critics``, the ``ensemble`` kind) gets them
+    built here, from fresh copies of ``qvalue_network``'s MLP (:func:`fresh_copy`: the same
+    architecture, each re-initialised from the global RNG after IQL's own networks), reads
+    the batch's ``cat([s, a])`` and IQL's unpenalised TD target, and adds its ``loss_*``
+    terms to the output (optimised with the others: :func:`~disa_iql.algorithms.disa_iql.
+    build_disa_iql` gives its parameters an Adam group).
 
     Args:
         actor_network, qvalue_network, value_network: as for IQLLoss.
@@ -65,6 +75,9 @@ class DiSAIQLLoss(FusedIQLLoss):
         if total_steps <= 0:
             raise ValueError(f"total_steps must be positive, got {total_steps}")
         self.penalty = make_penalty(penalty) if isinstance(penalty, str) else penalty
+        if self.penalty.requires_critics:
+            critic = getattr(self.qvalue_network, "module", self.qvalue_network)  # tensor -> Q
+            self.penalty.build_networks(functools.partial(fresh_copy, critic))
         self.total_steps = int(total_steps)
         self.register_buffer("schedule_step", torch.zeros((), dtype=torch.long))
 
@@ -89,7 +102,7 @@ class DiSAIQLLoss(FusedIQLLoss):
 
     def _value_shift(
         self, tensordict: TensorDictBase, next_value: Tensor, next_value_grad: Tensor | None
-    ) -> Tensor:
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         count = None
         if self.penalty.requires_count:
             count = tensordict.get(self.tensor_keys.visit_count, None)
@@ -101,8 +114,17 @@ class DiSAIQLLoss(FusedIQLLoss):
                 )
             count = count.reshape(next_value.shape)
         inputs = PenaltyInputs(count=count, next_value=next_value, next_value_grad=next_value_grad)
-        with torch.no_grad():
-            return (self.alpha * self.penalty(inputs)).detach()
+        if self.penalty.requires_critics:  # its terms train its critics: with gradients
+            inputs.qvalue_input = cat_keys(tensordict, self.qvalue_network.in_keys)
+            with torch.no_grad():
+                inputs.td_target = self.value_estimator.value_estimate(
+                    tensordict, next_value=next_value.unsqueeze(-1)
+                ).squeeze(-1)
+            shape, terms = self.penalty.terms(inputs)
+        else:
+            with torch.no_grad():
+                shape, terms = self.penalty.terms(inputs)
+        return (self.alpha * shape).detach(), terms
 
     def _output(
         self,
@@ -135,6 +157,16 @@ class DiSAIQLLoss(FusedIQLLoss):
     def value_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """IQL's expectile V loss (the penalty does not enter it), as ``(loss, {})``."""
         return self._term(tensordict, "loss_value")
+
+
+def fresh_copy(module: nn.Module) -> nn.Module:
+    """A deep copy of ``module`` with every submodule's ``reset_parameters`` called: the same
+    architecture, a new initialisation from the global RNG."""
+    copy = deepcopy(module)
+    for sub in copy.modules():
+        if callable(getattr(sub, "reset_parameters", None)):
+            sub.reset_parameters()
+    return copy
 
 
 class AlphaSchedule:

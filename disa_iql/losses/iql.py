@@ -63,7 +63,7 @@ class FusedIQLLoss(IQLLoss):
 
     Subclasses change the backup through two hooks: :meth:`_needs_next_value_grad` and
     :meth:`_value_shift` (a detached per-sample amount subtracted from V(s') in the Q target and
-    from the actor's advantage).
+    from the actor's advantage, and extra per-sample terms of the output).
 
     The constructor arguments are those of :class:`torchrl.objectives.IQLLoss`, plus the
     keyword-only ``q_estimate`` (``min_target`` | ``mean_online``) and ``qvalue_fit``
@@ -91,9 +91,11 @@ class FusedIQLLoss(IQLLoss):
 
     def _value_shift(
         self, tensordict: TensorDictBase, next_value: Tensor, next_value_grad: Tensor | None
-    ) -> Tensor | None:
-        """Detached shift P, shape ``[B]`` like ``next_value``; ``None`` means no shift (IQL)."""
-        return None
+    ) -> tuple[Tensor | None, dict[str, Tensor]]:
+        """Detached shift P, shape ``[B]`` like ``next_value`` (``None``: no shift, IQL), and
+        extra per-sample terms ``{key: [B]}`` of the output: ``loss_*`` ones reduced like the
+        losses (and optimised with them), the others averaged (logged)."""
+        return None, {}
 
     def _checked_keys(self) -> list:
         return list(self.in_keys)
@@ -152,7 +154,7 @@ class FusedIQLLoss(IQLLoss):
         value = self._value_fn(self.value_network_params, obs_v).squeeze(-1)
 
         next_value, next_value_grad = self._next_state_value(tensordict)
-        shift = self._value_shift(tensordict, next_value.squeeze(-1), next_value_grad)
+        shift, extra = self._value_shift(tensordict, next_value.squeeze(-1), next_value_grad)
         advantage = min_q - value.detach()
         if shift is not None:
             next_value = next_value - shift.unsqueeze(-1)
@@ -181,6 +183,9 @@ class FusedIQLLoss(IQLLoss):
         tensordict.set(keys.priority, td_error.max(0).values)
 
         out = self._output(loss_actor, loss_qvalue, loss_value, log_prob, shift, tensordict)
+        for key, term in extra.items():
+            reduced = key.startswith("loss_") or self.reduction == "none"
+            out.set(key, self._reduce_loss(term, tensordict=tensordict) if reduced else term.mean())
         if self.reduction != "none":
             out.update(weight_diagnostics(exp_a.detach(), value.detach()))
         self._clear_weakrefs(tensordict, out, *_PARAM_NAMES)

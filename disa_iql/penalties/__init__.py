@@ -2,13 +2,15 @@
 
 Each module holds a penalty's ``Config`` dataclass (its hyperparameters and defaults, the
 Hydra schema of ``penalty=<name>``) and its :class:`Penalty` class. Importing this package
-registers the built-in kinds: ``none``, ``count``, ``tv``, ``kl``, ``chi2`` and
-``wasserstein``. Register your own with :func:`register_penalty` (``docs/extending.md``).
+registers the built-in kinds: ``none``, ``count``, ``tv``, ``kl``, ``chi2``,
+``wasserstein`` and ``ensemble``. Register your own with :func:`register_penalty`
+(``docs/extending.md``).
 """
 
 from disa_iql.penalties.base import Penalty, PenaltyConfig, PenaltyInputs
 from disa_iql.penalties.chi2 import Chi2Penalty, Chi2PenaltyConfig
 from disa_iql.penalties.count import CountPenalty, CountPenaltyConfig
+from disa_iql.penalties.ensemble import EnsemblePenalty, EnsemblePenaltyConfig
 from disa_iql.penalties.kl import KLPenalty, KLPenaltyConfig
 from disa_iql.penalties.none import NonePenaltyConfig, NoPenalty
 from disa_iql.penalties.registry import (
@@ -26,6 +28,8 @@ __all__ = [
     "Chi2PenaltyConfig",
     "CountPenalty",
     "CountPenaltyConfig",
+    "EnsemblePenalty",
+    "EnsemblePenaltyConfig",
     "KLPenalty",
     "KLPenaltyConfig",
     "NoPenalty",

@@ -5,6 +5,12 @@ multiplies it by the annealed ``alpha_t`` and detaches it. ``alpha_0`` lives on 
 because every kind has its own units (reward units for ``count``, value units for the
 divergence kinds).
 
+A penalty may hold networks of its own (``requires_critics``: the ``ensemble`` kind's K
+critics): the loss hands it a factory of fresh critics of its own Q architecture
+(:meth:`Penalty.build_networks`), and :meth:`Penalty.terms` returns, beside the shape, the
+``loss_*`` terms that train them; the algorithm optimises those with its own terms (an Adam
+group ``penalty``), and they are part of the loss's ``state_dict`` (checkpointed).
+
 Each kind is a :class:`Penalty` subclass with a ``Config`` dataclass (a
 :class:`PenaltyConfig`): the dataclass holds the hyperparameters and their defaults (written
 once), and is the Hydra schema of ``penalty=<name>``. ``Penalty(**overrides)`` starts from the
@@ -14,6 +20,7 @@ defaults, ``Penalty(config)`` takes a whole config.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -42,11 +49,17 @@ class PenaltyInputs:
         next_value: V(s') under the current value network, shape ``[B]``.
         next_value_grad: gradient of V(s') w.r.t. s', shape ``[B, obs_dim]``; only filled for
             penalties with ``requires_value_grad = True``.
+        qvalue_input: the critics' input at the batch's pairs, ``cat([s, a])``
+            ``[B, obs_dim + A]`` (the pairs the count scores); and
+        td_target: IQL's TD target ``r + gamma (1 - d) V(s')`` without penalty, ``[B]``
+            (value units); both only filled for penalties with ``requires_critics = True``.
     """
 
     count: Tensor | None
     next_value: Tensor
     next_value_grad: Tensor | None = None
+    qvalue_input: Tensor | None = None
+    td_target: Tensor | None = None
 
 
 class Penalty(nn.Module):
@@ -60,6 +73,12 @@ class Penalty(nn.Module):
     Config: ClassVar[type[PenaltyConfig]] = PenaltyConfig
     requires_count: ClassVar[bool] = True
     requires_value_grad: ClassVar[bool] = False
+    #: holds networks of its own: :meth:`build_networks` is called once by the loss, and
+    #: ``inputs.qvalue_input`` / ``inputs.td_target`` are filled
+    requires_critics: ClassVar[bool] = False
+    #: the ``loss_*`` keys :meth:`terms` returns (one optimiser step each, first, when the
+    #: algorithm's update order is sequential)
+    loss_terms: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config: PenaltyConfig | None = None, **overrides: Any) -> None:
         super().__init__()
@@ -75,6 +94,17 @@ class Penalty(nn.Module):
     def forward(self, inputs: PenaltyInputs) -> Tensor:
         """Return ``P / alpha_t`` with shape ``[B]``."""
         raise NotImplementedError
+
+    def build_networks(self, make_critic: Callable[[], nn.Module]) -> None:
+        """Build the penalty's own networks (``requires_critics``); ``make_critic()`` returns
+        a freshly initialised critic of the loss's Q architecture (``cat([s, a]) -> [.., 1]``).
+        The default builds nothing."""
+
+    def terms(self, inputs: PenaltyInputs) -> tuple[Tensor, dict[str, Tensor]]:
+        """``P / alpha_t`` ``[B]`` (the loss detaches it) and the penalty's own per-sample
+        terms ``{key: [B]}``: ``loss_*`` (differentiable, batch-reduced and optimised by
+        the loss) and logged diagnostics (batch-averaged). The default: ``forward``, none."""
+        return self(inputs), {}
 
     @staticmethod
     def clamped_count(inputs: PenaltyInputs) -> Tensor:
