@@ -7,7 +7,7 @@ import torch
 from loss_batches import make_batch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
-from torchrl.objectives import BCLoss, CQLLoss, IQLLoss
+from torchrl.objectives import BCLoss, CQLLoss, IQLLoss, TD3BCLoss
 
 from disa_iql.algorithms import ALGORITHMS, make_algorithm
 from disa_iql.errors import ConfigError
@@ -23,12 +23,21 @@ def _cfg(name: str, **overrides):
 
 @pytest.mark.parametrize(
     ("name", "loss_type"),
-    [("bc", BCLoss), ("cql", CQLLoss), ("iql", IQLLoss), ("disa_iql", DiSAIQLLoss)],
+    [
+        ("bc", BCLoss),
+        ("cql", CQLLoss),
+        ("iql", IQLLoss),
+        ("disa_iql", DiSAIQLLoss),
+        ("disa_ensemble", DiSAIQLLoss),
+        ("td3_bc", TD3BCLoss),
+    ],
 )
 def test_every_algorithm_takes_a_gradient_step(name, loss_type):
     overrides = {"num_random": 4} if name == "cql" else {}
     if name == "disa_iql":
         overrides = {"penalty": {"name": "kl", "alpha_0": 0.5}}
+    if name == "disa_ensemble":
+        name, overrides = "disa_iql", {"penalty": {"name": "ensemble", "num_critics": 5}}
     algo = make_algorithm(_cfg(name, **overrides), 7, 3)
     assert isinstance(algo.loss, loss_type)
     batch = make_batch(batch=16, obs=7, act=3)  # two_bias mode: obs 7-D, action 3-D
@@ -37,7 +46,8 @@ def test_every_algorithm_takes_a_gradient_step(name, loss_type):
     assert all(torch.isfinite(v).all() for v in out.values())
     assert any(not torch.equal(b, p) for b, p in zip(before, algo.loss.parameters(), strict=True))
     kinds = [type(s).__name__ for s in algo.schedules]
-    expected = {"bc": [], "disa_iql": ["SoftUpdate", "AlphaSchedule"]}.get(name, ["SoftUpdate"])
+    own = {"bc": [], "disa_iql": ["SoftUpdate", "AlphaSchedule"], "td3_bc": ["DelayedTargetUpdate"]}
+    expected = own.get(name, ["SoftUpdate"])
     assert kinds == expected
 
 

@@ -16,8 +16,8 @@ from disa_iql.penalties import PENALTY_REGISTRY, available_penalties, make_penal
 from disa_iql.train.config import upgrade_config
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
-ALGOS = ["bc", "cql", "iql", "disa_iql"]
-PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein"]
+ALGOS = ["bc", "cql", "iql", "disa_iql", "td3_bc"]
+PENALTIES = ["none", "count", "tv", "kl", "chi2", "wasserstein", "ensemble"]
 
 
 def _compose(*overrides: str, hydra: bool = False):
@@ -36,7 +36,21 @@ def test_algo_composes_with_design_defaults(algo):
         assert cfg.num_qvalue_nets == 2
     if algo == "cql":
         assert (cfg.min_q_weight, cfg.num_random) == (0.5, 50)
+    if algo == "td3_bc":  # the paper's
+        assert (cfg.alpha, cfg.policy_noise, cfg.noise_clip, cfg.policy_delay) == (2.5, 0.2, 0.5, 2)
+        assert cfg.lr_actor == cfg.lr_qvalue == 3e-4
     assert ("penalty" in cfg) == (algo == "disa_iql")
+
+
+@pytest.mark.parametrize("protocol", ["standard", "authors"])
+def test_td3_bc_standardises_observations_by_default(protocol):
+    """The paper's preprocessing is TD3+BC's own default (``conf/protocol_algo``), under
+    every protocol; the others keep raw observations, and an override still wins."""
+    preprocess = _compose("algo=td3_bc", f"protocol={protocol}").preprocess
+    assert preprocess.observation.name == "standardize"
+    assert _compose("algo=iql", f"protocol={protocol}").preprocess.observation.name == "raw"
+    raw = _compose("algo=td3_bc", "preprocess.observation=raw").preprocess
+    assert raw.observation.name == "raw"
 
 
 def test_disa_default_penalty_is_its_dataclass_default():
@@ -68,7 +82,7 @@ def test_penalty_overrides_are_typed_and_per_kind():
         _compose("algo=disa_iql", "penalty=tv", "algo.penalty.num_states=3")  # count's key
 
 
-@pytest.mark.parametrize("algo", ["bc", "cql", "iql"])
+@pytest.mark.parametrize("algo", ["bc", "cql", "iql", "td3_bc"])
 def test_a_penalty_for_an_unpenalised_algorithm_fails_at_composition(algo):
     with pytest.raises(ConfigCompositionException, match="penalty"):
         _compose(f"algo={algo}", "penalty=count")

@@ -67,10 +67,10 @@ def test_batch_larger_than_the_dataset_is_refused(tiny_dataset, tmp_path):
 def test_defaults_of_every_algorithm_and_penalty_pass(tiny_dataset, tmp_path):
     from disa_iql.train.config import validate
 
-    for algo in ("bc", "cql", "iql"):
+    for algo in ("bc", "cql", "iql", "td3_bc"):
         cfg = compose_train(tiny_dataset, algo=algo)
         validate(cfg, tiny_dataset)
-    for penalty in ("none", "count", "tv", "kl", "chi2", "wasserstein"):
+    for penalty in ("none", "count", "tv", "kl", "chi2", "wasserstein", "ensemble"):
         validate(compose_train(tiny_dataset, f"penalty={penalty}"), tiny_dataset)
 
 

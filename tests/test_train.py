@@ -37,7 +37,7 @@ def ood_dataset(tmp_path_factory):
     return make_tiny_dataset(tmp_path_factory.mktemp("datasets") / "ood", goal_region="left")
 
 
-@pytest.mark.parametrize("algo", ["bc", "cql", "iql", "disa_iql"])
+@pytest.mark.parametrize("algo", ["bc", "cql", "iql", "disa_iql", "td3_bc"])
 def test_each_algorithm_trains_and_writes_results(tiny_run, algo):
     run_dir = tiny_run(algo)
     results = read_json(run_dir / "results.json")
@@ -58,6 +58,22 @@ def test_each_algorithm_trains_and_writes_results(tiny_run, algo):
         assert read_json(run_dir / "config.json")["algo"]["total_steps"] == 200
         # alpha_0 (1 - t / T_max) with t = 199 at the last of T_max = 200 updates
         assert rows[-1]["alpha"] == pytest.approx(0.1 / 200)
+    if algo == "td3_bc":  # the paper's standardised observations; the actor every 2nd step
+        assert results["preprocess"]["observation"] == "standardize"
+        assert all("loss_actor" in r and "lmbd" in r for r in rows)  # logged at even steps
+
+
+def test_disa_with_the_ensemble_penalty_trains_its_critics(tiny_run):
+    run_dir = tiny_run("disa_iql", "penalty=ensemble")
+    results = read_json(run_dir / "results.json")
+    assert results["penalty"] == "ensemble" and results["counts"] == {}  # reads no counts
+    rows = [r for r in read_json(run_dir / "metrics.json") if "loss_ensemble" in r]
+    assert [r["step"] for r in rows] == [50, 100, 150, 200]
+    assert rows[-1]["loss_ensemble"] < rows[0]["loss_ensemble"]  # fitted to the TD target
+    assert all(r["ensemble_std"] > 0 and r["penalty"] >= 0 for r in rows)
+    state = load_checkpoint(run_dir / "checkpoints" / LATEST)
+    assert any(key.startswith("penalty.critic_params.") for key in state["loss"])
+    assert [g["name"] for g in state["optimizer"]["param_groups"]][-1] == "penalty"
 
 
 def test_ood_task_reports_each_half(ood_dataset, tmp_path):
@@ -71,23 +87,29 @@ def test_ood_task_reports_each_half(ood_dataset, tmp_path):
     assert "eval_right_success_rate" in read_json(tmp_path / "metrics.json")[1]
 
 
+SLOW_RESUMES = ("cql", "disa_iql", "disa_iql penalty=ensemble")
+
+
 @pytest.mark.parametrize(
-    "algo", ["iql", *(pytest.param(a, marks=pytest.mark.slow) for a in ("cql", "disa_iql"))]
+    "algo", ["iql", "td3_bc", *(pytest.param(a, marks=pytest.mark.slow) for a in SLOW_RESUMES)]
 )
 def test_resume_after_crash_gives_identical_metrics(tiny_dataset, tiny_run, tmp_path, algo):
     """Crash at step 130 (last checkpoint 100), restart: bit-identical to an uninterrupted run.
 
-    IQL is the fast check (target networks, three optimisers); CQL (slow here) covers sampled
+    IQL is the fast check (target networks, three optimisers); TD3+BC (fast) covers the
+    policy delay's phase and the target noise (global RNG); CQL (slow here) covers sampled
     actions (global RNG) and the entropy temperature; DiSA-IQL (slow here) is resumed after a
-    real SIGKILL in test_train_cli.py."""
-    full_dir = tiny_run(algo)
+    real SIGKILL in test_train_cli.py; its ensemble penalty's critics (slow here) are resumed
+    through the checkpoint functions in test_ensemble_penalty.py."""
+    algo, *overrides = algo.split()
+    full_dir = tiny_run(algo, *overrides)
     full = read_json(full_dir / "results.json")
-    crashed = compose_train(tiny_dataset, "experiment.fail_at_step=130", algo=algo)
+    crashed = compose_train(tiny_dataset, *overrides, "experiment.fail_at_step=130", algo=algo)
     with pytest.raises(SimulatedFailure):
         run(crashed, tmp_path / "resumed")
     assert not (tmp_path / "resumed" / "results.json").exists()
     assert load_checkpoint(tmp_path / "resumed" / "checkpoints" / LATEST)["step"] == 100
-    resumed = run(compose_train(tiny_dataset, algo=algo), tmp_path / "resumed")
+    resumed = run(compose_train(tiny_dataset, *overrides, algo=algo), tmp_path / "resumed")
     assert resumed["resumed_from"] == 100
     assert read_json(tmp_path / "resumed" / "results.json") == resumed  # returned as written
     assert resumed["metrics"] == full["metrics"]
@@ -114,7 +136,7 @@ def test_rerunning_a_complete_run_keeps_its_results(tiny_dataset, tiny_run, tmp_
         ("algo.expectle=0.9", "expectle"),  # typo in a key
         ("experiment.steps=many", "steps"),  # wrong type
         ("logger.wandb=ofline", "ofline"),  # not one of offline / online / disabled
-        ("algo=td3", "td3"),  # unknown group option
+        ("algo=td3bc", "td3bc"),  # unknown group option (td3_bc is one; td3 docs/extending.md's)
     ],
 )
 def test_config_errors_are_reported_at_composition(tiny_dataset, override, message):
