@@ -33,7 +33,7 @@ def plugin_env(tmp_path_factory) -> dict[str, str]:
     assert {
         "my_zoo/__init__.py",
         "my_zoo/penalty.py",
-        "my_zoo/td3_bc.py",
+        "my_zoo/td3.py",
         "my_zoo/tasks.py",
     } <= set(files)
     path = os.pathsep.join([str(where), str(ROOT), os.environ.get("PYTHONPATH", "")])
@@ -71,7 +71,7 @@ def test_user_algorithm_and_task_train_from_the_command_line(plugin_env, tiny_da
             "-m",
             "disa_iql.train",
             "-m",
-            "algo=td3_bc",
+            "algo=td3",
             "task=ood_unseen",
             f"task.dataset={tiny_dataset}",
             *COMMON,
@@ -81,12 +81,13 @@ def test_user_algorithm_and_task_train_from_the_command_line(plugin_env, tiny_da
         plugin_env,
         tmp_path,
     )
-    td3 = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "results.json").read_text())
-    assert td3["algo"] == "td3_bc" and td3["penalty"] is None and td3["steps"] == 40
+    td3 = json.loads((sweep / "ood_unseen" / "td3_seed0" / "results.json").read_text())
+    assert td3["algo"] == "td3" and td3["penalty"] is None and td3["steps"] == 40
     assert "loss_actor" in td3["final_losses"] and "loss_qvalue" in td3["final_losses"]
     assert "left_success_rate" not in td3["metrics"]  # the task's own evaluation settings
-    config = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "config.json").read_text())
-    assert config["task"]["eval_goal_region"] == "right" and config["algo"]["alpha"] == 2.5
+    config = json.loads((sweep / "ood_unseen" / "td3_seed0" / "config.json").read_text())
+    assert config["task"]["eval_goal_region"] == "right" and config["algo"]["policy_noise"] == 0.2
+    assert "alpha" not in config["algo"]  # plain TD3: no BC term (the built-in td3_bc's)
 
 
 @pytest.mark.slow  # another run of the same plugin path as the test above
@@ -118,19 +119,19 @@ def test_user_penalty_trains_from_the_command_line(plugin_env, tiny_dataset, tmp
 
 @pytest.mark.slow  # a smoke reproduction; the command-line runs above are the fast check
 def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_path):
-    args = ["-m", "disa_iql.reproduce", "profile=smoke", "profile.algos=[bc,td3_bc,disa_iql]",
+    args = ["-m", "disa_iql.reproduce", "profile=smoke", "profile.algos=[bc,td3,disa_iql]",
             "profile.penalty=inverse_count", "profile.seeds=[0]",
             f"profile.data_dir={tmp_path / 'data'}", f"runs_dir={tmp_path / 'runs'}",
             f"profile.results_dir={tmp_path / 'results'}", "n_jobs=2"]  # fmt: skip
     output = _run(args, plugin_env, tmp_path)
-    assert "algo=bc,td3_bc" in output and "algo=disa_iql penalty=inverse_count" in output
+    assert "algo=bc,td3" in output and "algo=disa_iql penalty=inverse_count" in output
     for stem in ("table1_in_dist", "table2_ood"):
         table = (tmp_path / "results" / f"{stem}.md").read_text()
         header = next(ln for ln in table.splitlines() if ln.startswith("| "))
-        assert [c.strip() for c in header.split("|")[2:-1]] == ["BC", "DiSA-IQL", "TD3+BC"]
+        assert [c.strip() for c in header.split("|")[2:-1]] == ["BC", "DiSA-IQL", "TD3"]
         assert "missing" not in table
     runs = tmp_path / "runs" / "smoke" / "ood"
-    assert (runs / "td3_bc_seed0" / "results.json").exists()
+    assert (runs / "td3_seed0" / "results.json").exists()
     assert (runs / "disa_iql_inverse_count_seed0" / "results.json").exists()
 
 

@@ -27,11 +27,12 @@ DETERMINISTIC = {
     "iql_sequential": {"update_order": "sequential"},  # one vmapped pass per term
     "disa_count": {"penalty": {"name": "count", "alpha_0": 0.5}},
     "disa_wasserstein": {"penalty": {"name": "wasserstein", "alpha_0": 0.5}},  # func.grad
+    "disa_ensemble": {"penalty": {"name": "ensemble", "num_critics": 5}},  # the K critics
 }
 
 
 def _cfg(name: str) -> dict:
-    algo = {"disa_count": "disa_iql", "disa_wasserstein": "disa_iql",
+    algo = {"disa_count": "disa_iql", "disa_wasserstein": "disa_iql", "disa_ensemble": "disa_iql",
             "iql_sequential": "iql"}.get(name, name)  # fmt: skip
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[algo].config))
     cfg.update(hidden_sizes=[32, 32], **DETERMINISTIC.get(name, {}))

@@ -76,7 +76,8 @@ class EnsemblePenalty(Penalty):
         into ``critic_params`` ``[K, ...]``; the first one, moved to the meta device, is the
         template :meth:`critics` calls (kept out of the module's parameters)."""
         members = [make_critic() for _ in range(self.config.num_critics)]
-        self.critic_params = TensorDict.from_modules(*members, as_module=True)
+        # unlocked, as TorchRL's parameter sets (seed stacking selects and swaps its leaves)
+        self.critic_params = TensorDictParams(TensorDict.from_modules(*members))
         self.__dict__["_template"] = members[0].to("meta")
 
     def critics(self, qvalue_input: Tensor) -> Tensor:
