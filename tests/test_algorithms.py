@@ -109,7 +109,7 @@ def test_cql_update_optimises_cql_terms_but_not_the_bc_warm_start_term():
             torch.testing.assert_close(p.grad, g)
 
 
-@pytest.mark.parametrize("name", ["bc", "cql", "iql", "disa_iql"])
+@pytest.mark.parametrize("name", ["bc", "cql", "iql", "disa_iql", "td3_bc"])
 def test_bf16_matmuls_keep_float32_parameters_gradients_and_losses(name):
     """``matmul_dtype=bf16``: the same losses to bf16 rounding, every loss term, gradient and
     parameter float32 (only the matmuls inside the networks run in bf16)."""
