@@ -1,5 +1,5 @@
-# Offline training: python -m disa_iql.train [task=in_dist|ood] [algo=bc|cql|iql|disa_iql]
-#   [penalty=count|tv|kl|chi2|wasserstein|none  (DiSA-IQL's, in algo.penalty)]
+# Offline training: python -m disa_iql.train [task=in_dist|ood] [algo=bc|cql|iql|disa_iql|td3_bc]
+#   [penalty=count|tv|kl|chi2|wasserstein|ensemble|none  (DiSA-IQL's, in algo.penalty)]
 #   [experiment=default|smoke|paper] [protocol=standard|authors]
 #   [logger=wandb_offline|wandb_online|csv] [seed=0] [device=auto|cpu|cuda]
 # Restarting the same command resumes from the run directory's last checkpoint.
@@ -12,7 +12,7 @@ defaults:
   - algo: disa_iql
   - optional penalty: ${algo}
   - protocol: standard              # standard | authors (docs/design.md section 8)
-  - optional protocol_algo: ${protocol}_${algo}   # an algorithm's own protocol switches
+  - optional protocol_algo: ${protocol}_${algo}   # an algorithm's own protocol switches (and TD3+BC's standardised observations)
   - logger: wandb_offline
   - experiment: default
   - override hydra/launcher: parallel
