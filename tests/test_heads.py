@@ -159,9 +159,9 @@ def test_bc_deterministic_is_mse_and_probabilistic_is_nll():
 
 def test_default_heads_per_algorithm():
     heads = {name: spec.config().policy_head.name for name, spec in ALGORITHMS.items()}
-    assert heads == {"bc": "deterministic", "cql": "tanh_normal",
-                     "iql": "gaussian_tanh_mean", "disa_iql": "gaussian_tanh_mean",
-                     "td3_bc": "deterministic"}  # fmt: skip
+    iql_family = dict.fromkeys(("iql", "disa_iql"), "gaussian_tanh_mean")
+    deterministic = dict.fromkeys(("bc", "td3_bc"), "deterministic")
+    assert heads == {**deterministic, "cql": "tanh_normal", **iql_family}
 
 
 def test_cql_refuses_a_head_without_bounded_density():
