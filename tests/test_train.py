@@ -151,6 +151,9 @@ def test_value_errors_are_reported_before_any_work(tiny_dataset, tmp_path):
         run(compose_train(tmp_path / "missing"), tmp_path)
     with pytest.raises(ConfigError, match="goal_region"):  # a full-annulus dataset for task=ood
         run(compose_train(tiny_dataset, "task=ood"), tmp_path)
+    # the penalty group is optional: an unknown name composes and leaves algo.penalty unset
+    with pytest.raises(ConfigError, match=r"names no penalty config; valid penalties: chi2, "):
+        run(compose_train(tiny_dataset, "penalty=typo"), tmp_path)
     assert not any(tmp_path.iterdir())
 
 

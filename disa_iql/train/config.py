@@ -368,6 +368,12 @@ def validate(cfg: Any, dataset_root: Path) -> None:
     """Checks that need no data, before any work: every number finite, every value in its
     schema's range and meaningful on this machine (:func:`check_machine`), every name a
     directory name, existing dataset."""
+    if algorithm_spec(cfg.algo.name).penalised and OmegaConf.is_missing(cfg.algo, "penalty"):
+        # the penalty group is optional: an unknown penalty=<name> composes, leaving it unset
+        raise ConfigError(
+            f"algo.penalty is not set: the penalty=<name> override names no penalty config; "
+            f"valid penalties: {', '.join(available_penalties())} (conf/penalty/ or a plugin's)"
+        )
     check_finite(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     for key in NAME_KEYS:
         if (value := OmegaConf.select(cfg, key)) is not None:
