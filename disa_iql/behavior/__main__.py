@@ -54,21 +54,30 @@ def _train(cfg: DictConfig) -> None:
     logger = _logger(cfg, run_dir)
     summary = train_behavior(behavior, run_dir, cfg.seed, logger)
     write_json(run_dir / "summary.json", {k: v for k, v in summary.items() if k != "evaluations"})
-    if cfg.export_dir and (run_dir / "best").exists():
+    source = run_dir / ("medium" if behavior.medium_band else "best")
+    if cfg.export_dir and source.exists():
         export = Path(cfg.export_dir)
         export.mkdir(parents=True, exist_ok=True)
-        for name in ("policy.pt", "policy.json"):
-            shutil.copy2(run_dir / "best" / name, export / name)
+        for name in ("policy.pt", "policy.json", "replay.json"):
+            if (source / name).exists():
+                shutil.copy2(source / name, export / name)
+        if (source / "replay").exists():
+            shutil.rmtree(export / "replay", ignore_errors=True)
+            shutil.copytree(source / "replay", export / "replay")
     print(f"\nbehaviour policy {behavior.name} (seed {cfg.seed}) in {run_dir}")
     best = summary["best_success_rate"]
     print(f"  best success rate   {best:.3f} on {behavior.eval_goals} goals")
     print(f"  env steps           {summary['env_steps']:,}")
     print(f"  gradient steps      {summary['grad_steps']:,}")
     print(f"  wall time           {summary['wall_min']:.1f} min")
+    if behavior.medium_band:
+        step = summary["medium_env_steps"]
+        found = f"at {step:,} env steps" if step else "not reached: no evaluation in the band"
+        print(f"  medium snapshot     {found} (band {behavior.medium_band})")
     if summary["interrupted"]:
         print("  interrupted         yes (Ctrl-C): checkpoints up to the last evaluation kept")
     if cfg.export_dir:
-        print(f"  exported best to    {cfg.export_dir}")
+        print(f"  exported {source.name:<10} {cfg.export_dir}")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 
+from disa_iql.errors import ConfigError
+
 
 @dataclass
 class BERConfig:
@@ -47,7 +49,25 @@ class BehaviorConfig:
     eval_every_env_steps: int = 20_000
     eval_goals: int = 500
     stop_at_success: float = 1.01
+    #: success band [low, high] of a medium checkpoint: at the first evaluation inside it, the
+    #: actor goes to ``run_dir/medium/`` and the replay buffer's real transitions to
+    #: ``run_dir/medium/replay/`` (D4RL's medium and medium-replay sources); None: no snapshot
+    medium_band: list[float] | None = None
+    stop_at_medium: bool = False  # end the training once the medium snapshot is saved
     ber: BERConfig = field(default_factory=BERConfig)
+
+    def __post_init__(self) -> None:
+        if self.medium_band is not None:
+            low, high = self.medium_band
+            if not 0 <= low <= high <= 1:
+                raise ConfigError(
+                    f"behavior.medium_band={self.medium_band}: need 0 <= low <= high <= 1"
+                )
+            if self.buffer_size < self.total_env_steps:
+                raise ConfigError(
+                    f"behavior.medium_band needs the whole replay kept: buffer_size "
+                    f"({self.buffer_size}) >= total_env_steps ({self.total_env_steps})"
+                )
 
 
 @dataclass

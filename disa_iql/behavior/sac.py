@@ -26,6 +26,7 @@ from disa_iql.behavior.backstep import backstep_transitions
 from disa_iql.behavior.checkpoint import save_policy
 from disa_iql.behavior.config import BehaviorConfig
 from disa_iql.behavior.episodes import EpisodeRecorder
+from disa_iql.behavior.replay import save_replay
 from disa_iql.evaluate import evaluate_policy
 from disa_iql.networks import NetworkConfig, make_actor, make_qvalue
 from disa_iql.policy import UnitActionPolicy
@@ -42,6 +43,8 @@ TRANSITION_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+#: kept in the forward buffer for the replay export, not sampled by SAC (with goal, step, episode)
+REPLAY_ONLY_KEYS = (("next", "truncated"), ("next", "success"))
 
 
 @dataclass
@@ -100,9 +103,9 @@ def sample_batch(
 ) -> TensorDictBase:
     """A batch of ``size`` transitions, ``round(share * size)`` of them back-stepping ones."""
     n_back = round(share * size) if len(backward) else 0
-    parts = [forward.sample(size - n_back)]
+    parts = [forward.sample(size - n_back).select(*TRANSITION_KEYS)]
     if n_back:
-        parts.append(backward.sample(n_back))
+        parts.append(backward.sample(n_back).select(*TRANSITION_KEYS))
     return torch.cat(parts) if len(parts) > 1 else parts[0]
 
 
@@ -111,7 +114,9 @@ def train_behavior(
 ) -> dict[str, Any]:
     """Train; evaluate every ``eval_every_env_steps`` on 500 fixed goals; keep the best actor.
 
-    Writes ``run_dir/best/`` (policy checkpoint), ``run_dir/last/`` and returns a summary.
+    Writes ``run_dir/best/`` (policy checkpoint), ``run_dir/last/``, with ``cfg.medium_band``
+    ``run_dir/medium/`` (actor and replay, :mod:`disa_iql.behavior.replay`), and returns a
+    summary.
     ``logger`` is a TorchRL logger (or None); ``log_scalar`` is called at every evaluation.
     """
     from disa_iql.runinfo import MetricsTable
@@ -137,8 +142,9 @@ def train_behavior(
 
     td = env.reset()
     recorder.start(td)
+    slot_episode = torch.arange(cfg.n_envs)  # id of the episode running in each env
     env_steps, grad_steps, next_eval = 0, 0, cfg.eval_every_env_steps
-    best, losses = -1.0, {}
+    best, losses, medium_step = -1.0, {}, None
     ber_kept = ber_total = 0
     start = time.perf_counter()
     bar = tqdm(total=cfg.total_env_steps, desc=f"behaviour {cfg.name}", unit="step")
@@ -153,8 +159,11 @@ def train_behavior(
                 td["action"] = unit_to_action(unit, low, high)
                 td, next_root = env.step_and_maybe_reset(td)
                 nxt = td["next"]
-                step_td = td.select(*TRANSITION_KEYS).clone()
+                step_td = td.select(*TRANSITION_KEYS, *REPLAY_ONLY_KEYS).clone()
                 step_td["action"] = unit
+                step_td["goal"] = td["goal"].clone()
+                step_td["step"] = td["step_count"][:, 0].clone()
+                step_td["episode"] = slot_episode.clone()
                 forward.extend(step_td)
                 for ep in recorder.record(td["action"], nxt):
                     if cfg.ber.enabled:
@@ -170,6 +179,8 @@ def train_behavior(
                 done = nxt["done"].reshape(-1)
                 if done.any():
                     recorder.start(td, done)
+                    first = int(slot_episode.max()) + 1
+                    slot_episode[done] = torch.arange(first, first + int(done.sum()))
             env_steps += cfg.n_envs
             bar.update(cfg.n_envs)
             if env_steps >= cfg.warmup_env_steps:
@@ -204,12 +215,19 @@ def train_behavior(
                 if success > best:
                     best = success
                     save_policy(run_dir / "best", agent.actor, ckpt_meta)
+                band = cfg.medium_band
+                if band and medium_step is None and band[0] <= success <= band[1]:
+                    medium_step = env_steps
+                    save_policy(run_dir / "medium", agent.actor, ckpt_meta)
+                    save_replay(run_dir / "medium", forward, low, high, {"env_steps": env_steps})
                 bar.set_postfix(success=f"{success:.3f}", best=f"{best:.3f}", grad=grad_steps)
-                if success >= cfg.stop_at_success or out_of_time:
+                stop_medium = cfg.stop_at_medium and medium_step is not None
+                if success >= cfg.stop_at_success or out_of_time or stop_medium:
                     break
     bar.close()
     return {
         "best_success_rate": best,
+        "medium_env_steps": medium_step,
         "env_steps": env_steps,
         "grad_steps": grad_steps,
         "wall_min": (time.perf_counter() - start) / 60,
