@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
+from disa_iql.data.normalize import episode_returns
 from disa_iql.errors import output_errors, reported_errors
 from envs.goals import goal_half
 
@@ -21,11 +22,8 @@ from envs.goals import goal_half
 def episode_summary(data: TensorDictBase) -> dict:
     """Episodes, transitions, success rate, episode length and return statistics of ``data``."""
     last = data.get(("next", "done"))[:, 0]
-    episode = data.get("episode")
     n_episodes = int(last.sum())
-    returns = torch.zeros(n_episodes, dtype=torch.float64).index_add_(
-        0, episode, data.get(("next", "reward"))[:, 0].to(torch.float64)
-    )
+    returns = episode_returns(data)
     length = (data.get("step")[last] + 1).to(torch.float64)
     success = data.get(("next", "success"))[last, 0]
     left = goal_half(data.get("goal")[last])

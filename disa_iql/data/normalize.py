@@ -1,8 +1,10 @@
 """Dataset statistics (docs/design.md section 4.4) and the action map to [-1, 1].
 
 ``NormStats`` lives in ``metadata.json["normalization"]``: action bounds, reward range,
-observation mean / std. ``ActionNormalize`` maps replay-buffer actions to [-1, 1]; the reward,
-time-limit and observation choices are in :mod:`disa_iql.data.preprocess`.
+observation mean / std. ``episode_returns``: each episode's undiscounted return (the
+``summary`` of ``metadata.json`` and ``preprocess.reward=return_range``). ``ActionNormalize``
+maps replay-buffer actions to [-1, 1]; the reward, time-limit and observation choices are in
+:mod:`disa_iql.data.preprocess`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,22 @@ def denormalize_action(action: torch.Tensor, low: torch.Tensor, high: torch.Tens
 def normalize_reward(reward: torch.Tensor, r_min: float, r_max: float) -> torch.Tensor:
     """Raw env reward -> [-1, 1] by min-max scaling with the dataset's reward range."""
     return 2.0 * (reward - r_min) / max(r_max - r_min, 1e-12) - 1.0
+
+
+def episode_returns(data: TensorDictBase) -> torch.Tensor:
+    """The undiscounted return of each episode of ``data``, [K] float64 on the CPU.
+
+    Episodes are the runs of rows that end at ``next/done`` (TorchRL convention; terminal or
+    time-out), as IQL's ``split_into_trajectories`` splits D4RL data; rows after the last
+    ``done``, if any, are one more (unfinished) episode. In an opened dataset these are the
+    ``episode`` ids 0..K-1 (``check_contents``). Summed in row order on the CPU, so every call
+    on the same rows gives the same bits, whatever device the data is on.
+    """
+    done = data.get(("next", "done"))[:, 0].cpu().long()
+    reward = data.get(("next", "reward"))[:, 0].cpu().to(torch.float64)
+    segment = done.cumsum(0) - done  # the episode of each row: the dones before it
+    n_episodes = int(segment[-1]) + 1 if len(segment) else 0
+    return torch.zeros(n_episodes, dtype=torch.float64).index_add_(0, segment, reward)
 
 
 @dataclass(frozen=True)

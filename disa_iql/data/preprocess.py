@@ -12,7 +12,11 @@ Three independent switches (``preprocess.*`` in the training config):
   worth about +1, the sign of the living cost is kept); ``authors`` ``(r + 1) / 2`` (d3rlpy's
   ``MinMaxRewardScaler(minimum=-1, maximum=1)`` as the DiSA-IQL authors ran it: a positive
   living reward of about +0.4 and success about +25.5); ``authors_cql`` ``r / 50`` (the
-  authors' CQL script); ``raw``.
+  authors' CQL script); ``return_range`` ``1000 r / (R_max - R_min)`` (IQL's D4RL
+  normalisation, Kostrikov et al. 2021, ``train_offline.py``: rewards scaled so that the
+  dataset's episode returns span 1000; R_min, R_max are the smallest and largest undiscounted
+  episode return, computed from the loaded data by
+  :func:`~disa_iql.data.normalize.episode_returns`); ``raw``.
 * ``time_limit``: ``truncation`` (a time-out is not terminal: the target bootstraps through
   it) or ``terminal`` (``next.terminated |= next.truncated``, as the authors' code does).
 
@@ -29,9 +33,13 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, ObservationNorm, RewardScaling, Transform
 
 from disa_iql.data.normalize import ActionNormalize, NormStats
+from disa_iql.errors import ConfigError
 
 OBSERVATION_MODES = ("standardize", "raw")
-REWARD_MODES = ("scale", "minmax", "authors", "authors_cql", "raw")
+REWARD_MODES = ("scale", "minmax", "authors", "authors_cql", "return_range", "raw")
+#: ``preprocess.reward=return_range``: the span of the dataset's episode returns after scaling
+#: (IQL's D4RL normalisation, ``rewards * 1000 / (max_return - min_return)``)
+RETURN_SPAN = 1000.0
 TIME_LIMIT_MODES = ("truncation", "terminal")
 #: the smallest observation std used for standardisation (a constant feature stays finite)
 MIN_OBS_STD = 1e-6
@@ -62,8 +70,28 @@ class Preprocess:
         return asdict(self)
 
 
-def reward_affine(mode: str, r_min: float, r_max: float) -> tuple[float, float] | None:
-    """``(scale, loc)`` of the reward map ``r * scale + loc`` of ``mode``; ``None`` for raw."""
+def reward_affine(
+    mode: str, r_min: float, r_max: float, return_range: tuple[float, float] | None = None
+) -> tuple[float, float] | None:
+    """``(scale, loc)`` of the reward map ``r * scale + loc`` of ``mode``; ``None`` for raw.
+
+    ``[r_min, r_max]`` is the dataset's per-step reward range; ``return_range`` its
+    ``(R_min, R_max)`` of undiscounted episode returns, needed by ``return_range`` only.
+    """
+    if mode == "return_range":
+        if return_range is None:
+            raise ValueError(
+                "preprocess.reward=return_range needs the dataset's episode return range "
+                "(OfflineDataset.episode_return_range)"
+            )
+        lo, hi = return_range
+        if not hi - lo > 0:
+            raise ConfigError(
+                f"preprocess.reward=return_range scales rewards by {RETURN_SPAN:g} / (R_max - "
+                f"R_min) of the dataset's episode returns, but every episode returns {hi:g} (the "
+                "range is empty); use another reward mode, e.g. preprocess.reward=scale"
+            )
+        return RETURN_SPAN / (hi - lo), 0.0
     width = r_max - r_min
     if mode in ("minmax", "scale") and not width > 0:
         raise ValueError(f"reward range [{r_min}, {r_max}] is empty; use preprocess.reward=raw")
@@ -98,13 +126,18 @@ class TimeLimitAsTerminal(Transform):
     _call = forward
 
 
-def preprocess_transform(stats: NormStats, preprocess: Preprocess | None = None) -> Compose:
+def preprocess_transform(
+    stats: NormStats,
+    preprocess: Preprocess | None = None,
+    return_range: tuple[float, float] | None = None,
+) -> Compose:
     """The replay-buffer transform of ``preprocess`` (defaults: :class:`Preprocess`()):
     actions to [-1, 1], then reward, time limits and observations (both ``observation`` and
-    ``("next", "observation")``)."""
+    ``("next", "observation")``). ``return_range``: the dataset's ``(R_min, R_max)`` of
+    episode returns, for ``reward="return_range"`` (``OfflineDataset.normalizer`` passes it)."""
     prep = preprocess or Preprocess()
     parts: list[Transform] = [ActionNormalize(stats)]
-    affine = reward_affine(prep.reward, stats.reward_min, stats.reward_max)
+    affine = reward_affine(prep.reward, stats.reward_min, stats.reward_max, return_range)
     if affine is not None:
         scale, loc = affine
         parts.append(RewardScaling(loc=loc, scale=scale, in_keys=[("next", "reward")]))

@@ -10,6 +10,7 @@ writes (``extend``, ``add``, ``update_if_present``, ``load_state_dict``) raise.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from functools import cached_property
 from pathlib import Path
 from typing import NoReturn
 
@@ -19,7 +20,7 @@ from torchrl.data import TensorDictReplayBuffer, TensorStorage
 from torchrl.envs import Transform
 
 from disa_iql.data.layout import FIELDS, key_name
-from disa_iql.data.normalize import NormStats
+from disa_iql.data.normalize import NormStats, episode_returns
 from disa_iql.data.preprocess import Preprocess, preprocess_transform
 from disa_iql.data.validate import check_arrays, check_contents, read_metadata
 from disa_iql.data.writer import recover
@@ -68,10 +69,22 @@ class OfflineDataset:
     def n_episodes(self) -> int:
         return int(self.metadata["n_episodes"])
 
+    @cached_property
+    def episode_return_range(self) -> tuple[float, float]:
+        """``(R_min, R_max)``: the smallest and largest undiscounted episode return of the
+        loaded data (:func:`~disa_iql.data.normalize.episode_returns`; computed once, on first
+        use, the same bits on every call; ``metadata.json``'s ``summary.return_min`` /
+        ``return_max`` come from the same function)."""
+        returns = episode_returns(self.data)
+        return float(returns.min()), float(returns.max())
+
     def normalizer(self, preprocess: Preprocess | None = None) -> Transform:
         """The transform of ``preprocess`` (default ``Preprocess()``) with this dataset's
-        statistics: actions to [-1, 1], rewards, time limits, observations."""
-        return preprocess_transform(self.stats, preprocess)
+        statistics: actions to [-1, 1], rewards, time limits, observations (for
+        ``preprocess.reward=return_range`` also :attr:`episode_return_range`)."""
+        prep = preprocess or Preprocess()
+        returns = self.episode_return_range if prep.reward == "return_range" else None
+        return preprocess_transform(self.stats, prep, returns)
 
     def replay_buffer(
         self,

@@ -128,6 +128,7 @@ class RewardMode(Enum):
     minmax = "minmax"
     authors = "authors"
     authors_cql = "authors_cql"
+    return_range = "return_range"  # IQL's D4RL normalisation: episode returns span 1000
     raw = "raw"
 
 

@@ -64,8 +64,10 @@ def make_buffer(
         info = vars(counter.fit(obs, act))
         data.set("visit_count", counter.counts(obs, act).unsqueeze(-1))
     on_device = OfflineDataset(ds.path, ds.metadata, data.to(device))
+    # the transform built above, from the full dataset: the selected columns may lack what a
+    # mode reads once at build time (the episode returns of preprocess.reward=return_range)
     buffer = on_device.replay_buffer(
-        cfg.experiment.batch_size, generator=sampler, preprocess=preprocess
+        cfg.experiment.batch_size, generator=sampler, normalize=False, transform=transform
     )
     return buffer, info
 
