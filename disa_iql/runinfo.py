@@ -106,14 +106,23 @@ def write_json(path: str | Path, data: Any) -> Path:
 
 
 class MetricsTable:
-    """Append-only CSV of metric rows (columns fixed by the first row) with a JSON copy."""
+    """Append-only CSV of metric rows (columns fixed by the first row) with a JSON copy.
 
-    def __init__(self, path: str | Path) -> None:
+    ``rows``: the rows of a resumed run (the files are rewritten with them by :meth:`write`).
+    """
+
+    def __init__(self, path: str | Path, rows: list[dict[str, Any]] | None = None) -> None:
         self.path = Path(path)
-        self.rows: list[dict[str, Any]] = []
+        self.rows: list[dict[str, Any]] = [dict(r) for r in rows or []]
 
     def append(self, row: dict[str, Any]) -> None:
         self.rows.append(dict(row))
+        self.write()
+
+    def write(self) -> None:
+        """Write the CSV and its JSON copy with the rows so far (atomically)."""
+        if not self.rows:
+            return
         fields = list(self.rows[0])
         for r in self.rows[1:]:
             fields += [k for k in r if k not in fields]

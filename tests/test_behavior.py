@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
+import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -264,3 +267,253 @@ def test_behavior_config_typo_is_rejected(tmp_path, capsys, in_process):
     result = run_cli(in_process, "disa_iql.behavior", args, capsys)
     assert result.code != 0
     assert "n_env" in result.err
+
+
+# ---------------------------------------------------------------- resuming (run_dir/state/)
+
+#: a tiny run: 8 envs, an evaluation every 6 iterations (48 env steps), 1 update an iteration
+#: from env step 24; with :func:`short_episodes`, 4-step episodes (done rows and BER data)
+RESUME_RUN = {
+    "n_envs": 8,
+    "total_env_steps": 96,
+    "warmup_env_steps": 24,
+    "eval_every_env_steps": 48,
+    "eval_goals": 5,
+    "batch_size": 32,
+    "buffer_size": 1000,
+    "hidden_sizes": [16, 16],
+    "updates_per_iteration": 1,
+}
+#: the same run as command-line overrides (the BER filter loosened for 4-step episodes)
+RESUME_ARGS = [
+    "logger.wandb=disabled",
+    *(f"behavior.{k}={v}".replace(" ", "") for k, v in RESUME_RUN.items()),
+    "behavior.ber.min_start_distance=0.0",
+    "behavior.ber.k_filter=0.9",
+]
+
+
+def resume_config(**changes) -> BehaviorConfig:
+    cfg = BehaviorConfig(**{**RESUME_RUN, **changes})
+    cfg.ber.min_start_distance, cfg.ber.k_filter = 0.0, 0.9
+    return cfg
+
+
+def short_episodes(mp: pytest.MonkeyPatch) -> None:
+    """Training and evaluation episodes of 4 steps (an evaluation costs 4 env steps, not 150)."""
+    from disa_iql.behavior import sac
+    from disa_iql.evaluate import evaluate_policy
+    from envs.factory import make_env
+
+    mp.setattr(sac, "make_env", lambda settings, n, **kw: make_env(settings, n, **kw, max_steps=4))
+    mp.setattr(sac, "evaluate_policy", lambda p, n_goals: evaluate_policy(p, n_goals=n_goals,
+                                                                          max_steps=4))  # fmt: skip
+
+
+class Killed(Exception):
+    """Stands for a SIGKILL of the run (raised where the run would die)."""
+
+
+def assert_same(a, b, where="") -> None:
+    """``a`` and ``b`` (nested dicts / lists of tensors and plain values) are equal."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for key in a:
+            assert_same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    else:
+        assert a == b, where
+
+
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory):
+    """A run killed at its second evaluation (env step 96) after metrics.csv and the policy
+    checkpoints, before its training state: ``state/`` is that of env step 48. Returns the run
+    directory and what the first save held in memory (tensors, info, buffer rows and writers)."""
+    from disa_iql.behavior import state as state_io
+    from disa_iql.behavior.sac import train_behavior
+
+    run = tmp_path_factory.mktemp("behavior") / "run"
+    saved, save_state = {}, state_io.save_state
+
+    def save_once(run_dir, tensors, buffers, info):
+        if saved:
+            raise Killed
+        saved.update(tensors=copy.deepcopy(tensors), info=copy.deepcopy(info), buffers={
+            name: (state_io.buffer_rows(b).clone(), b.writer.state_dict())
+            for name, b in buffers.items()})  # fmt: skip
+        return save_state(run_dir, tensors, buffers, info)
+
+    with pytest.MonkeyPatch.context() as mp:
+        short_episodes(mp)
+        mp.setattr(state_io, "save_state", save_once)
+        with pytest.raises(Killed):
+            train_behavior(resume_config(), run, seed=0)
+    return run, saved
+
+
+def copied_run(killed_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(killed_run[0], run)
+    return run
+
+
+def test_behavior_state_holds_what_the_run_had_at_the_evaluation(killed_run):
+    """Loaded into a fresh agent, the state gives back the loss module (actor, critics, target
+    critics, log_alpha), the Adam state, both buffers row for row and the RNG states."""
+    from disa_iql.behavior import sac
+    from disa_iql.behavior import state as state_io
+    from envs.factory import make_env
+
+    run, saved = killed_run
+    assert [r["env_steps"] for r in json.loads((run / "metrics.json").read_text())] == [48, 96]
+    state, path = state_io.load_state(run)
+    assert path == run / "state" and not list(run.glob("state.*"))
+    # iterations end at env steps 8, 16, ..., 48; one update each from env step 24
+    assert (state["env_steps"], state["grad_steps"], state["next_eval"]) == (48, 4, 96)
+    assert [r["env_steps"] for r in state["metrics"]] == [48]
+    cfg = resume_config()
+    agent = sac.make_sac_agent(cfg, 11, 5)
+    forward, backward = sac._buffer(cfg.buffer_size), sac._buffer(cfg.buffer_size)
+    env = make_env({"action_mode": "paper"}, cfg.n_envs, seed=1)
+    sac.restore_state(state, agent, forward, backward, env)
+    assert_same(agent.loss.state_dict(), saved["tensors"]["loss"], "loss")
+    assert_same(agent.optimizer.state_dict(), saved["tensors"]["optimizer"], "optimizer")
+    actor = saved["tensors"]["loss"]
+    for key, value in agent.actor.state_dict().items():  # the policy is the loss's actor
+        assert torch.equal(value, actor[f"actor_network_params.{key}"]), key
+    assert torch.equal(torch.get_rng_state(), saved["tensors"]["rng"]["torch"])
+    assert torch.equal(env._rng.get_state(), saved["tensors"]["rng"]["env"])
+    for name, buffer in (("forward", forward), ("backward", backward)):
+        rows, writer = saved["buffers"][name]
+        assert len(buffer) == len(rows) and buffer.writer.state_dict() == writer
+        assert (state_io.buffer_rows(buffer) == rows).all(), name
+    assert len(forward) == 48 and len(backward) > 0
+    assert {k: state[k] for k in saved["info"]} == saved["info"]
+
+
+def test_behavior_resumes_a_killed_run(killed_run, tmp_path, monkeypatch, capsys):
+    """Resumed with a larger total_env_steps: the counters go on from the state, metrics.csv
+    has each evaluation once, episode ids go on increasing and the episodes cut by the
+    resume are not in the replay export."""
+    from disa_iql.behavior import state as state_io
+    from disa_iql.behavior.replay import complete_episodes
+    from disa_iql.behavior.sac import train_behavior
+
+    run, saved = copied_run(killed_run, tmp_path), killed_run[1]
+    short_episodes(monkeypatch)
+    summary = train_behavior(resume_config(total_env_steps=128), run, seed=0)
+    out, err = capsys.readouterr()
+    assert "resuming from" in out and "48/128" in err  # the progress bar starts at 48
+    assert summary["resumed_from_env_steps"] == 48
+    assert (summary["env_steps"], summary["grad_steps"]) == (128, 4 + 10)
+    rows = json.loads((run / "metrics.json").read_text())
+    assert [(r["env_steps"], r["grad_steps"]) for r in rows] == [(48, 4), (96, 10), (128, 14)]
+    assert len((run / "metrics.csv").read_text().splitlines()) == 1 + 3
+    state, _ = state_io.load_state(run)
+    assert (state["env_steps"], state["grad_steps"], state["next_eval"]) == (128, 14, 144)
+    forward = state["rows"]["forward"]
+    episode, done = forward["episode"], forward["next", "done"][:, 0]
+    assert torch.equal(forward[:48]["episode"], saved["buffers"]["forward"][0]["episode"])
+    cut = saved["tensors"]["slot_episode"]  # running at the state: ended by the resume
+    assert forward[48:]["episode"].min() > cut.max(), "ids after the resume are new ones"
+    ended = episode[done]
+    assert torch.isin(episode, cut).any() and not torch.isin(cut, ended).any()
+    replay = complete_episodes(forward)
+    assert len(replay) == int(torch.isin(episode, ended).sum()) > 0
+    assert replay["next", "done"][:, 0].sum() == len(torch.unique(ended))
+
+
+def test_behavior_refuses_a_state_of_another_config(killed_run, tmp_path, monkeypatch, capsys):
+    from disa_iql.behavior import state as state_io
+    from disa_iql.behavior.sac import train_behavior
+    from disa_iql.errors import ConfigError
+
+    run = copied_run(killed_run, tmp_path)
+    with pytest.raises(ConfigError) as error:
+        train_behavior(resume_config(lr=1e-3, total_env_steps=500), run, seed=1)
+    message = str(error.value)
+    assert "\n" not in message and "total_env_steps" not in message
+    assert "behavior.lr: 0.0003 -> 0.001, seed: 0 -> 1" in message
+    assert "hydra.run.dir" in message and "resume=false" in message
+    short_episodes(monkeypatch)  # resume=false: the state is replaced by the new run's
+    cfg = resume_config(lr=1e-3, total_env_steps=8, warmup_env_steps=8, eval_every_env_steps=8)
+    summary = train_behavior(cfg, run, seed=1, resume=False)
+    assert "removed the training state" in capsys.readouterr().out
+    assert summary["resumed_from_env_steps"] is None and summary["env_steps"] == 8
+    state, _ = state_io.load_state(run)
+    assert state["env_steps"] == 8 and state["config"]["behavior.lr"] == 1e-3
+    assert [r["env_steps"] for r in json.loads((run / "metrics.json").read_text())] == [8]
+
+
+def test_behavior_state_survives_torn_writes(killed_run, tmp_path, monkeypatch, capsys):
+    """A save that fails or is killed midway, or between its two renames, leaves a state
+    that loads: the previous one."""
+    from disa_iql.behavior import sac
+    from disa_iql.behavior import state as state_io
+    from disa_iql.errors import CheckpointError
+
+    run = copied_run(killed_run, tmp_path)
+    buffer = sac._buffer(10)
+    buffer.extend(TensorDict({"x": torch.ones(3, 1)}, [3]))
+
+    def disk_full(directory):
+        raise OSError(28, "No space left on device")
+
+    with monkeypatch.context() as mp:  # fails after training.pt and the buffers, before state.json
+        mp.setattr(state_io, "_hashes", disk_full)
+        with pytest.raises(OSError, match="No space"):
+            state_io.save_state(run, {"x": torch.zeros(1)}, {"forward": buffer}, {"env_steps": 9})
+    assert sorted(p.name for p in run.glob("state*")) == ["state"]
+    assert state_io.load_state(run)[0]["env_steps"] == 48
+    # killed while writing: a temporary without its state.json; a live writer's is kept
+    proc = subprocess.Popen(["true"])
+    proc.wait()  # its pid runs no more
+    leftover = run / f"state.{proc.pid}-deadbeef.tmp"
+    live = run / f"state.{os.getpid()}-0badf00d.tmp"
+    for tmp in (leftover, live):
+        shutil.copytree(run / "state", tmp)
+        (tmp / "state.json").unlink()
+    assert state_io.load_state(run)[0]["env_steps"] == 48
+    assert state_io.remove_stale_temporaries(run) == [leftover] and live.exists()
+    shutil.rmtree(live)
+    # killed between the renames: state/ moved to state.previous/, the new one not yet in place
+    (run / "state").rename(run / "state.previous")
+    capsys.readouterr()
+    state, path = state_io.load_state(run)
+    assert path == run / "state.previous" and state["env_steps"] == 48
+    assert "resuming from" in capsys.readouterr().err
+    # a state/ missing a file falls back to state.previous/; both damaged: one line
+    shutil.copytree(run / "state.previous", run / "state")
+    (run / "state" / "forward" / "observation.memmap").unlink()
+    assert state_io.load_state(run)[1] == run / "state.previous"
+    assert "observation.memmap missing" in capsys.readouterr().err
+    (run / "state.previous" / "training.pt").write_bytes(b"torn")
+    with pytest.raises(CheckpointError) as error:
+        state_io.load_state(run)
+    assert "\n" not in str(error.value) and "resume=false" in str(error.value)
+
+
+def test_behavior_cli_resumes_and_refuses_another_config(killed_run, tmp_path, capsys,
+                                                         monkeypatch):  # fmt: skip
+    """The Hydra app: another config is refused in one line; the same one resumes and says
+    so in its summary."""
+    run = copied_run(killed_run, tmp_path)
+    short_episodes(monkeypatch)
+    args = [f"hydra.run.dir={run}", *RESUME_ARGS]
+    result = run_cli(True, "disa_iql.behavior", [*args, "behavior.lr=0.001"], capsys)
+    assert result.code == 2, result.err[-2000:]
+    lines = [x for x in result.err.splitlines() if x.startswith("error:")]
+    assert len(lines) == 1 and "behavior.lr: 0.0003 -> 0.001" in lines[0], result.err[-2000:]
+    assert not (run / "config.json").exists(), "a refused command records no config"
+    result = run_cli(True, "disa_iql.behavior", args, capsys)
+    assert result.code == 0, result.err[-2000:]
+    assert "resumed             from env step 48" in result.out
+    assert json.loads((run / "summary.json").read_text())["resumed_from_env_steps"] == 48
+    rows = json.loads((run / "metrics.json").read_text())
+    assert [r["env_steps"] for r in rows] == [48, 96]

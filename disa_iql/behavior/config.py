@@ -35,7 +35,7 @@ class BehaviorConfig:
     name: str = "sac_ber"
     n_envs: int = 32
     total_env_steps: int = 160_000
-    time_budget_min: float = 110.0
+    time_budget_min: float = 110.0  # training wall time, summed over a resumed run's sessions
     warmup_env_steps: int = 10_000
     updates_per_iteration: int = 16
     batch_size: int = 256
@@ -85,6 +85,10 @@ class BehaviorAppConfig:
     seed: int = 0
     threads: int = 1
     export_dir: str | None = None  # copy the best checkpoint here at the end; None: keep it
+    #: continue from ``<run dir>/state/`` (saved at every evaluation) when its config is this
+    #: one but for ``behavior.total_env_steps``, ``time_budget_min``, ``stop_at_success`` and
+    #: ``stop_at_medium`` (disa_iql.behavior.state.RESUME_KEYS); false: remove it, start over
+    resume: bool = True
 
 
 def register_behavior_configs() -> None:

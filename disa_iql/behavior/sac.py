@@ -22,6 +22,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from torchrl.objectives.utils import ValueEstimators
 from tqdm import tqdm
 
+from disa_iql.behavior import state as state_io
 from disa_iql.behavior.backstep import backstep_transitions
 from disa_iql.behavior.checkpoint import save_policy
 from disa_iql.behavior.config import BehaviorConfig
@@ -109,18 +110,70 @@ def sample_batch(
     return torch.cat(parts) if len(parts) > 1 else parts[0]
 
 
+def restore_state(
+    state: dict[str, Any],
+    agent: SACAgent,
+    forward: TensorDictReplayBuffer,
+    backward: TensorDictReplayBuffer,
+    env: Any,
+) -> None:
+    """Load a saved training state (:func:`disa_iql.behavior.state.load_state`) into a fresh
+    agent, empty buffers and the env: weights, target critics, ``log_alpha``, Adam state,
+    buffer storages and writers, torch RNG and the env's goal generator."""
+    tensors = state["tensors"]
+    agent.loss.load_state_dict(tensors["loss"])
+    agent.optimizer.load_state_dict(tensors["optimizer"])
+    for name, buffer in (("forward", forward), ("backward", backward)):
+        state_io.restore_buffer(buffer, state["rows"][name], state["buffers"][name]["writer"])
+    torch.set_rng_state(tensors["rng"]["torch"])
+    env._rng.set_state(tensors["rng"]["env"])  # the goals go on, they do not start over
+
+
+def _finished(cfg: BehaviorConfig, success: float, elapsed_min: float, medium: int | None) -> bool:
+    """Whether training stops after an evaluation of ``success`` (the stopping rules)."""
+    stop_medium = cfg.stop_at_medium and medium is not None
+    return success >= cfg.stop_at_success or elapsed_min >= cfg.time_budget_min or stop_medium
+
+
 def train_behavior(
-    cfg: BehaviorConfig, run_dir: Path, seed: int, logger: Any | None = None
+    cfg: BehaviorConfig,
+    run_dir: Path,
+    seed: int,
+    logger: Any | None = None,
+    resume: bool = True,
 ) -> dict[str, Any]:
     """Train; evaluate every ``eval_every_env_steps`` on 500 fixed goals; keep the best actor.
 
     Writes ``run_dir/best/`` (policy checkpoint), ``run_dir/last/``, with ``cfg.medium_band``
-    ``run_dir/medium/`` (actor and replay, :mod:`disa_iql.behavior.replay`), and returns a
-    summary.
-    ``logger`` is a TorchRL logger (or None); ``log_scalar`` is called at every evaluation.
+    ``run_dir/medium/`` (actor and replay, :mod:`disa_iql.behavior.replay`), and at every
+    evaluation the training state ``run_dir/state/`` (:mod:`disa_iql.behavior.state`); returns
+    a summary. ``logger`` is a TorchRL logger (or None); ``log_scalar`` is called at every
+    evaluation.
+
+    With ``resume`` and a ``run_dir/state/`` of the same config (every key but
+    :data:`~disa_iql.behavior.state.RESUME_KEYS`), training continues from its last
+    evaluation: networks, optimiser, both replay buffers, counters, metric rows (``metrics.csv``
+    is rewritten with the state's rows), torch RNG and the env's goal generator. The envs'
+    mid-episode states are not saved: the envs are reset, so the episodes that were running
+    end there; their transitions stay in the forward buffer for SAC, but without a done row
+    they are left out of the replay export (:func:`~disa_iql.behavior.replay.complete_episodes`)
+    and the new episodes get ids above every id used before. Files written after the state by
+    a killed run (``metrics.csv`` rows, ``best/``, ``last/``, ``medium/``) are rewritten as the
+    resumed run reaches them again. A state of another config is a ConfigError; without
+    ``resume`` an existing state is removed and training starts from env step 0.
     """
     from disa_iql.runinfo import MetricsTable
 
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if removed := state_io.remove_stale_temporaries(run_dir):
+        print(f"removed {len(removed)} temporary state director(ies) of killed runs in {run_dir}")
+    config = state_io.run_config(cfg, seed)
+    found = state_io.load_state(run_dir) if resume else None
+    if found is not None:
+        state_io.check_config(found[0], found[1], config)
+    elif not resume and state_io.remove_state(run_dir):
+        print(f"resume=false: removed the training state in {run_dir}; training from env step 0")
     torch.manual_seed(seed)
     mode = "paper"
     obs_dim, act_dim = OBS_DIMS[mode], ACTION_DIMS[mode]
@@ -129,7 +182,6 @@ def train_behavior(
     agent = make_sac_agent(cfg, obs_dim, act_dim)
     forward, backward = _buffer(cfg.buffer_size), _buffer(cfg.buffer_size)
     recorder = EpisodeRecorder(cfg.n_envs, env.max_steps)
-    metrics = MetricsTable(run_dir / "metrics.csv")
     policy = UnitActionPolicy(agent.actor, low, high, deterministic=True)
     meta = {
         "obs_dim": obs_dim,
@@ -140,16 +192,38 @@ def train_behavior(
         "seed": seed,
     }
 
+    env_steps, grad_steps, next_eval = 0, 0, cfg.eval_every_env_steps
+    best, losses, medium_step, last_success = -1.0, {}, None, None
+    ber_kept = ber_total = 0
+    wall_before, rows, resumed_from = 0.0, [], None
+    slot_episode = torch.arange(cfg.n_envs)  # id of the episode running in each env
+    if found is not None:
+        state, path = found
+        restore_state(state, agent, forward, backward, env)
+        env_steps, grad_steps = state["env_steps"], state["grad_steps"]
+        next_eval = state["next_eval"]
+        best, medium_step, last_success = state["best"], state["medium_step"], state["last_success"]
+        ber_kept, ber_total, wall_before = state["ber_kept"], state["ber_total"], state["wall_min"]
+        losses, rows, resumed_from = state["losses"], state["metrics"], env_steps
+        # the running episodes end with the reset below: new ids above every id used so far
+        slot_episode = int(state["tensors"]["slot_episode"].max()) + 1 + torch.arange(cfg.n_envs)
+        print(f"resuming from {path} at env step {env_steps:,} (gradient step {grad_steps:,}); "
+              "the envs are reset")  # fmt: skip
+    metrics = MetricsTable(run_dir / "metrics.csv", rows)
+    metrics.write()  # without the rows a killed run wrote after its state
+
     td = env.reset()
     recorder.start(td)
-    slot_episode = torch.arange(cfg.n_envs)  # id of the episode running in each env
-    env_steps, grad_steps, next_eval = 0, 0, cfg.eval_every_env_steps
-    best, losses, medium_step = -1.0, {}, None
-    ber_kept = ber_total = 0
-    start = time.perf_counter()
-    bar = tqdm(total=cfg.total_env_steps, desc=f"behaviour {cfg.name}", unit="step")
+    start = time.perf_counter() - 60 * wall_before
+    finished = last_success is not None and _finished(cfg, last_success, wall_before, medium_step)
+    if found is not None and (finished or env_steps >= cfg.total_env_steps):
+        print("the resumed run is complete (its total_env_steps, time budget or stopping rule "
+              "is reached): nothing to train; raise behavior.total_env_steps or "
+              "time_budget_min to continue it")  # fmt: skip
+    bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"behaviour {cfg.name}",
+               unit="step")  # fmt: skip
     with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leave the loop after this iteration
-        while env_steps < cfg.total_env_steps and not stop.signum:
+        while env_steps < cfg.total_env_steps and not stop.signum and not finished:
             with torch.no_grad():
                 if env_steps < cfg.warmup_env_steps:
                     unit = 2 * torch.rand(cfg.n_envs, act_dim) - 1
@@ -191,7 +265,9 @@ def train_behavior(
             elapsed_min = (time.perf_counter() - start) / 60
             out_of_time = elapsed_min >= cfg.time_budget_min
             if env_steps >= next_eval or out_of_time or env_steps >= cfg.total_env_steps:
-                next_eval += cfg.eval_every_env_steps
+                # the next multiple of eval_every_env_steps (after an evaluation at the end of
+                # the budget too: a resumed run with a larger budget keeps the schedule)
+                next_eval = (env_steps // cfg.eval_every_env_steps + 1) * cfg.eval_every_env_steps
                 agent.actor.eval()
                 result = evaluate_policy(policy, n_goals=cfg.eval_goals)
                 agent.actor.train()
@@ -221,8 +297,30 @@ def train_behavior(
                     save_policy(run_dir / "medium", agent.actor, ckpt_meta)
                     save_replay(run_dir / "medium", forward, low, high, {"env_steps": env_steps})
                 bar.set_postfix(success=f"{success:.3f}", best=f"{best:.3f}", grad=grad_steps)
-                stop_medium = cfg.stop_at_medium and medium_step is not None
-                if success >= cfg.stop_at_success or out_of_time or stop_medium:
+                last_success = success
+                tensors = {
+                    "loss": agent.loss.state_dict(),
+                    "optimizer": agent.optimizer.state_dict(),
+                    "rng": {"torch": torch.get_rng_state(), "env": env._rng.get_state()},
+                    "slot_episode": slot_episode,
+                }
+                info = {
+                    "env_steps": env_steps,
+                    "grad_steps": grad_steps,
+                    "next_eval": next_eval,
+                    "best": best,
+                    "last_success": success,
+                    "medium_step": medium_step,
+                    "ber_kept": ber_kept,
+                    "ber_total": ber_total,
+                    "wall_min": (time.perf_counter() - start) / 60,  # evaluation included
+                    "losses": losses,
+                    "metrics": metrics.rows,
+                    "config": config,
+                }
+                state_io.save_state(run_dir, tensors, {"forward": forward, "backward": backward},
+                                    info)  # fmt: skip
+                if _finished(cfg, success, elapsed_min, medium_step):
                     break
     bar.close()
     return {
@@ -233,4 +331,5 @@ def train_behavior(
         "wall_min": (time.perf_counter() - start) / 60,
         "evaluations": metrics.rows,
         "interrupted": stop.signum is not None,
+        "resumed_from_env_steps": resumed_from,
     }
