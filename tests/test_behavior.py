@@ -21,7 +21,7 @@ from disa_iql.behavior.backstep import ForwardEpisode, backstep_transitions, rev
 from disa_iql.behavior.checkpoint import load_behavior_policy, save_policy
 from disa_iql.behavior.config import BehaviorConfig
 from disa_iql.behavior.episodes import EpisodeRecorder
-from disa_iql.behavior.sac import _buffer, ber_share, sample_batch
+from disa_iql.behavior.sac import TRANSITION_KEYS, _buffer, ber_share, sample_batch
 from disa_iql.errors import CheckpointError
 from disa_iql.networks import NetworkConfig, make_actor
 from envs import SoftSnakeEnv, goal_reward
@@ -137,11 +137,20 @@ def test_ber_share_decays_linearly_and_batches_mix_buffers():
     assert ber_share(cfg, 2000) == 0.0
     cfg.ber.enabled = False
     assert ber_share(cfg, 0) == 0.0
+
+    def rows(source: float) -> TensorDict:  # SAC's keys, ``observation`` marking the buffer
+        td = TensorDict({key: torch.zeros(50, 1) for key in TRANSITION_KEYS}, [50])
+        td["observation"] = torch.full((50, 1), source)
+        return td
+
     fwd, bwd = _buffer(100), _buffer(100)
-    fwd.extend(TensorDict({"src": torch.zeros(50, 1)}, [50]))
-    bwd.extend(TensorDict({"src": torch.ones(50, 1)}, [50]))
+    forward_rows = rows(0.0)
+    forward_rows["goal"] = torch.zeros(50, 2)  # kept for the replay export, never sampled
+    fwd.extend(forward_rows)
+    bwd.extend(rows(1.0))
     batch = sample_batch(fwd, bwd, 40, 0.25)
-    assert batch.shape == (40,) and batch["src"].sum().item() == 10
+    assert batch.shape == (40,) and batch["observation"].sum().item() == 10
+    assert set(batch.keys(True, True)) == set(TRANSITION_KEYS)
 
 
 def test_checkpoint_round_trip_without_pickle(tmp_path):
