@@ -49,16 +49,36 @@ demo: $(STAMP)  ## the main job, small: datasets, BC/IQL/DiSA-IQL, both goal set
 demo-scripted: $(STAMP)  ## the scripted controller on a few goals -> outputs/scripted/
 	$(PY) -m envs.demo
 
-.PHONY: behavior datasets data-info
+.PHONY: behavior datasets datasets-quality data-info
 behavior: $(STAMP)  ## retrain the behaviour policy (SAC + BER) -> checkpoints/behavior/ (ARGS=...)
 	$(PY) -m disa_iql.behavior export_dir=checkpoints/behavior $(ARGS)
 
 datasets: $(STAMP)  ## behaviour-policy rollouts -> data/in_dist, data/ood (ARGS=behavior_source=scripted ...)
 	$(PY) -m disa_iql.data generate --multirun dataset=in_dist,ood $(ARGS)
 
-data-info: $(STAMP)  ## summary + goal-coverage PNG of data/in_dist and data/ood
-	$(PY) -m disa_iql.data info data/in_dist
-	$(PY) -m disa_iql.data info data/ood
+# D4RL's medium, medium-replay and medium-expert qualities (conf/quality/) of three datasets ->
+# data/<dataset>-medium, -medium-replay, -medium-expert; needs the medium checkpoint and replay
+# at checkpoints/behavior/medium (python -m disa_iql.behavior behavior=sac_ber_medium
+# export_dir=checkpoints/behavior/medium)
+datasets-quality: $(STAMP)  ## medium / medium-replay / medium-expert datasets of in_dist, ood, quarter (ARGS=...)
+	$(PY) -m disa_iql.data generate --multirun dataset=in_dist,ood,quarter \
+		quality=medium,medium_replay,medium_expert $(ARGS)
+
+# the datasets of each region that exist, data/<region>[-<quality>]: one region's one dataset
+# gets its summary and goal-coverage PNG, several the comparison table and a returns figure too
+DATA_REGIONS := in_dist ood quarter radial
+DATA_QUALITIES := -medium -medium-replay -medium-expert
+data-info: $(STAMP)  ## per quality: summary, goal-coverage PNGs, comparison table, returns figure of data/<region>[-<quality>]
+	@for region in $(DATA_REGIONS); do \
+		paths=""; \
+		for dir in data/$$region $(addprefix data/$$region,$(DATA_QUALITIES)); do \
+			if [ -d $$dir ]; then paths="$$paths $$dir"; fi; \
+		done; \
+		if [ -n "$$paths" ]; then \
+			echo "+ $(PY) -m disa_iql.data info$$paths"; \
+			$(PY) -m disa_iql.data info $$paths || exit 1; \
+		fi; \
+	done
 
 clean:
 	rm -rf $(VENV) outputs multirun .pytest_cache .ruff_cache

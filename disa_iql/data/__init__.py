@@ -6,10 +6,29 @@ normalisation.
 >>> rb = ds.replay_buffer(batch_size=256)        # TensorDictReplayBuffer, preprocessed samples
 >>> batch = rb.sample()                          # actions in [-1, 1], rewards / (r_max - r_min),
 ...                                              # standardised observations (Preprocess())
+
+Generation: ``python -m disa_iql.data generate dataset=<name> [quality=<quality>]`` (``app``);
+the D4RL qualities expert (default), medium, medium-replay and medium-expert are in ``quality``;
+every dataset is written by ``generate.write_dataset`` from one or more parts.
 """
 
-from disa_iql.data.generate import ExplorationNoise, collect, generate_dataset
-from disa_iql.data.info import episode_summary, format_summary, plot_goal_coverage
+from disa_iql.data.generate import (
+    ExplorationNoise,
+    Part,
+    collect,
+    generate_dataset,
+    rollout_part,
+    rows_part,
+    write_dataset,
+)
+from disa_iql.data.info import (
+    episode_returns,
+    episode_summary,
+    format_comparison,
+    format_summary,
+    plot_goal_coverage,
+    plot_returns,
+)
 from disa_iql.data.layout import FIELDS, KEYS, METADATA_FILE, DatasetError, DatasetExistsError
 from disa_iql.data.normalize import (
     ACTION_CLIP,
@@ -41,6 +60,7 @@ __all__ = [
     "ExplorationNoise",
     "NormStats",
     "OfflineDataset",
+    "Part",
     "Preprocess",
     "ReadOnlyTensorStorage",
     "TimeLimitAsTerminal",
@@ -49,7 +69,9 @@ __all__ = [
     "checkpoint_source",
     "collect",
     "denormalize_action",
+    "episode_returns",
     "episode_summary",
+    "format_comparison",
     "format_summary",
     "generate_dataset",
     "normalize_action",
@@ -57,7 +79,11 @@ __all__ = [
     "observation_norm",
     "open_dataset",
     "plot_goal_coverage",
+    "plot_returns",
     "preprocess_transform",
     "read_metadata",
+    "rollout_part",
+    "rows_part",
     "scripted_source",
+    "write_dataset",
 ]

@@ -1,4 +1,4 @@
-"""CLI: ``python -m disa_iql.data generate [HYDRA OVERRIDES]``, ``... info PATH``,
+"""CLI: ``python -m disa_iql.data generate [HYDRA OVERRIDES]``, ``... info PATH...``,
 ``... export-minari PATH --id ID`` or ``... import-minari ID --out DIR``."""
 
 from __future__ import annotations
@@ -10,7 +10,10 @@ USAGE = """usage:
   python -m disa_iql.data generate [Hydra overrides]   write a dataset (conf/datasets.yaml)
       e.g. dataset=ood behavior_source=scripted dataset.n_episodes=500 out_dir=data
            --multirun dataset=in_dist,ood               both datasets
+           dataset=ood quality=medium_replay            D4RL quality: expert (default), medium,
+                                                        medium_replay, medium_expert
   python -m disa_iql.data info PATH [--png FILE]         validate and summarise a dataset
+  python -m disa_iql.data info PATH PATH... [--out FILE] compare datasets (table, returns figure)
   python -m disa_iql.data export-minari PATH --id ID [--root DIR] [--overwrite]
                                                          write a Minari dataset (.[minari])
   python -m disa_iql.data import-minari ID --out DIR [--root DIR] [--overwrite] [--env-id ID]

@@ -1,6 +1,8 @@
 """Hydra entry point of dataset generation (config ``conf/datasets.yaml``).
 
 ``python -m disa_iql.data generate dataset=ood behavior_source=scripted dataset.n_episodes=500``
+``python -m disa_iql.data generate dataset=ood quality=medium_replay`` (-> data/ood-medium-replay;
+the qualities: ``disa_iql.data.quality``)
 
 Expected errors (a bad config value, an existing output path, a missing checkpoint) print one
 line ``error: ...`` and exit with status 2; ``HYDRA_FULL_ERROR=1`` (or ``--debug``) shows the
@@ -16,34 +18,14 @@ import torch
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig
 
-from disa_iql.data.generate import ExplorationNoise, generate_dataset
+from disa_iql.data.generate import write_dataset
 from disa_iql.data.info import format_summary
 from disa_iql.data.layout import check_dataset_name
-from disa_iql.data.policies import BehaviorSource, checkpoint_source, scripted_source
+from disa_iql.data.quality import plan_dataset, quality_of
 from disa_iql.errors import ConfigError, run_reporting_errors
 from envs.goals import GOAL_REGIONS
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
-
-
-def behavior_from_config(cfg: DictConfig) -> BehaviorSource:
-    """The ``behavior`` node (group ``behavior_source``) as a ``BehaviorSource``."""
-    if cfg.kind == "checkpoint":
-        path = Path(to_absolute_path(cfg.checkpoint))
-        if not path.exists():
-            raise ConfigError(
-                f"behavior.checkpoint={cfg.checkpoint}: no behaviour checkpoint at {path}; train "
-                "one (python -m disa_iql.behavior, export_dir=checkpoints/behavior), point "
-                "behavior.checkpoint=PATH at one, or use the scripted controller "
-                "(behavior_source=scripted)"
-            )
-        return checkpoint_source(path)
-    if cfg.kind == "scripted":
-        return scripted_source(action_mode=cfg.action_mode, gain=cfg.gain)
-    raise ConfigError(
-        f"behavior.kind={cfg.kind!r}: must be 'checkpoint' or 'scripted' "
-        "(behavior_source=checkpoint or behavior_source=scripted)"
-    )
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -64,41 +46,44 @@ def check_config(cfg: DictConfig) -> None:
     for key, value in positive.items():
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{key}={value!r}: must be a positive integer")
-    std, epsilon = cfg.noise.std, cfg.noise.epsilon
-    if not isinstance(std, int | float) or not std >= 0:
-        raise ConfigError(f"noise.std={std!r}: must be a number >= 0")
-    if not isinstance(epsilon, int | float) or not 0 <= epsilon <= 1:
-        raise ConfigError(f"noise.epsilon={epsilon!r}: must be a number in [0, 1]")
+    quality_of(cfg)
+    _check_noise(cfg.noise, "noise")
+    _check_noise(cfg.medium.noise, "medium.noise")
+    if not isinstance(cfg.medium.deterministic, bool):
+        raise ConfigError(
+            f"medium.deterministic={cfg.medium.deterministic!r}: must be true or false"
+        )
     out_dir = Path(to_absolute_path(cfg.out_dir))
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"out_dir={cfg.out_dir}: {out_dir} is not a directory")
 
 
+def _check_noise(noise: DictConfig, key: str) -> None:
+    std, epsilon = noise.std, noise.epsilon
+    if not isinstance(std, int | float) or not std >= 0:
+        raise ConfigError(f"{key}.std={std!r}: must be a number >= 0")
+    if not isinstance(epsilon, int | float) or not 0 <= epsilon <= 1:
+        raise ConfigError(f"{key}.epsilon={epsilon!r}: must be a number in [0, 1]")
+
+
 def run(cfg: DictConfig) -> dict:
-    """Generate the dataset ``cfg.dataset`` at ``out_dir/name``; returns its metadata."""
+    """Generate the dataset ``cfg.dataset`` of quality ``cfg.quality`` at
+    ``out_dir/<dataset.name>[-<quality>]``; returns its metadata."""
     check_config(cfg)
     torch.set_num_threads(cfg.threads)
-    source = behavior_from_config(cfg.behavior)
-    ds = cfg.dataset
-    path = Path(to_absolute_path(cfg.out_dir)) / ds.name
-    metadata = generate_dataset(
+    plan = plan_dataset(cfg)
+    path = Path(to_absolute_path(cfg.out_dir)) / plan.name
+    metadata = write_dataset(
         path,
-        source.make_policy,
-        ds.n_episodes,
-        {
-            **source.env_kwargs,
-            "goal_region": ds.goal_region,
-            "max_steps": ds.max_steps,
-            **({"radius_range": tuple(ds.radius_range)} if "radius_range" in ds else {}),
-        },  # fmt: skip
-        source.description,
+        plan.parts,
+        plan.env_kwargs,
+        plan.quality,
         num_envs=cfg.num_envs,
-        noise=ExplorationNoise(std=cfg.noise.std, epsilon=cfg.noise.epsilon),
         seed=cfg.seed,
         chunk_transitions=cfg.chunk_transitions,
         overwrite=cfg.overwrite,
         progress=cfg.progress,
-        name=ds.name,
+        name=plan.name,
     )
     print(format_summary(metadata))
     print(f"  wall time       {metadata['timing']['total_s']:.1f} s\n  written to      {path}")

@@ -3,6 +3,11 @@
 Every env slot runs episodes back to back (a finished slot is reset with a fresh goal), so
 the batch never waits for its slowest episode. Transitions are buffered until a chunk is
 full; whole episodes are then written, numbered in the order they finished, steps in order.
+
+A dataset is written from one or more :class:`Part` s in turn (a rollout of a policy, or
+episodes already in memory such as a behaviour run's replay; ``disa_iql.data.quality`` picks
+them), all through :func:`write_dataset`: one writer, one metadata record, episode ids
+continuing from part to part.
 """
 
 from __future__ import annotations
@@ -26,7 +31,13 @@ from envs.factory import make_env
 from envs.soft_snake import SoftSnakeEnv
 
 Policy = Callable[[TensorDictBase], TensorDictBase]
+#: receives chunks of whole episodes (TensorDict [n], the layout's keys)
+Sink = Callable[[TensorDict], None]
 NEXT_KEYS = ("observation", "reward", "done", "terminated", "truncated", "success")
+#: ``metadata["behavior"]`` of a dataset of several parts (each part's is in ``quality.parts``)
+MIX_BEHAVIOR = {"kind": "mix", "path": None, "sha256": None}
+#: ``metadata["noise"]`` where no noise applies or the parts' differ (see ``quality.parts``)
+NO_NOISE = {"std": None, "epsilon": None}
 
 
 @dataclass(frozen=True)
@@ -63,7 +74,7 @@ def collect(
     env: SoftSnakeEnv,
     policy: Policy,
     n_episodes: int,
-    sink: Callable[[TensorDict], None],
+    sink: Sink,
     noise: ExplorationNoise | None = None,
     rng: torch.Generator | None = None,
     chunk_transitions: int = 1 << 18,
@@ -162,6 +173,99 @@ def _split_finished(rows: TensorDict, first_id: int) -> tuple[TensorDict, Tensor
     return chunk, rows[~keep]
 
 
+@dataclass
+class WriteContext:
+    """What the parts of one dataset share while they are written.
+
+    ``env``: the batched env every rollout runs in (B slots, seeded once per dataset);
+    ``noise_rng``: drives the exploration noise; ``seeds``: one draw per rollout seeds torch's
+    global generator for it (a sampling policy draws from it; restored afterwards).
+    """
+
+    env: SoftSnakeEnv
+    noise_rng: torch.Generator
+    seeds: torch.Generator
+    chunk_transitions: int
+    progress: bool
+    stop: GracefulStop
+
+
+@dataclass(frozen=True)
+class Part:
+    """One source of a dataset's episodes; a dataset is one or more parts written in turn.
+
+    ``write(ctx, sink)`` hands the part's whole episodes to ``sink`` in chunks (TensorDict
+    [n], the layout's keys, floats FLOAT_DTYPE, actions in env units, episode ids 0.. within
+    the part, contiguous and in order). ``n_episodes``: how many a rollout runs (``None``:
+    the source decides, e.g. a replay). ``env_kwargs``: the env settings the source fixes
+    (``action_mode``, ...). ``behavior`` / ``noise``: the metadata entries of a dataset of this
+    part alone; ``source``: its record in ``metadata["quality"]["parts"]``.
+    """
+
+    name: str
+    write: Callable[[WriteContext, Sink], None]
+    n_episodes: int | None
+    env_kwargs: dict
+    behavior: dict
+    noise: dict
+    source: dict
+
+
+def source_identity(behavior: dict) -> dict:
+    """A behaviour description's identity for ``quality.parts``: kind, path, weights sha256,
+    and for a checkpoint its training ``env_steps`` and measured ``success_rate``."""
+    meta = behavior.get("checkpoint_metadata") or {}
+    return {
+        "kind": behavior.get("kind"),
+        "path": behavior.get("path"),
+        "sha256": behavior.get("sha256"),
+        "env_steps": meta.get("env_steps"),
+        "success_rate": (meta.get("metrics") or {}).get("success_rate"),
+    }
+
+
+def rollout_part(
+    name: str,
+    make_policy: Callable[[SoftSnakeEnv], Policy],
+    n_episodes: int,
+    behavior: dict,
+    env_kwargs: dict,
+    noise: ExplorationNoise | None = None,
+    source: dict | None = None,
+) -> Part:
+    """``n_episodes`` episodes of ``make_policy(env)`` (plus ``noise``) in the dataset's env.
+
+    ``source`` entries are added to :func:`source_identity` of ``behavior`` in the part's
+    metadata record (e.g. ``deterministic``).
+    """
+    noise = noise or ExplorationNoise()
+
+    def write(ctx: WriteContext, sink: Sink) -> None:
+        seed = int(torch.randint(2**31 - 1, (1,), generator=ctx.seeds))
+        with torch.random.fork_rng(devices=[]):  # a sampling policy draws from torch's generator
+            torch.manual_seed(seed)
+            collect(ctx.env, make_policy(ctx.env), n_episodes, sink, noise=noise,
+                    rng=ctx.noise_rng, chunk_transitions=ctx.chunk_transitions,
+                    progress=ctx.progress, stop=ctx.stop)  # fmt: skip
+
+    record = {**source_identity(behavior), **(source or {}), "noise": asdict(noise)}
+    return Part(name, write, n_episodes, env_kwargs, behavior, asdict(noise), record)
+
+
+def rows_part(
+    name: str, rows: TensorDictBase, behavior: dict, env_kwargs: dict, source: dict
+) -> Part:
+    """Episodes already in memory: ``rows`` [N] in the layout's keys, whole episodes,
+    contiguous, ids 0.. in order (e.g. a behaviour run's replay filtered to a goal region)."""
+
+    def write(ctx: WriteContext, sink: Sink) -> None:
+        ctx.stop.exit_if_requested("generation stopped, its partial write deleted")
+        sink(rows)
+
+    # no noise added: the actions as they were taken
+    return Part(name, write, None, env_kwargs, behavior, NO_NOISE, {**source, "noise": NO_NOISE})
+
+
 def generate_dataset(
     path: str | Path,
     make_policy: Callable[[SoftSnakeEnv], Policy],
@@ -177,7 +281,8 @@ def generate_dataset(
     progress: bool = True,
     name: str | None = None,
 ) -> dict:
-    """Roll out ``make_policy(env)`` for ``n_episodes`` episodes and write a dataset at ``path``.
+    """Roll out ``make_policy(env)`` for ``n_episodes`` episodes and write a dataset at ``path``
+    (quality ``expert``: one rollout part; :func:`write_dataset` does the work).
 
     Args:
         path: dataset directory (published atomically; see ``DatasetWriter``).
@@ -192,29 +297,75 @@ def generate_dataset(
             ``DatasetExistsError``, as without ``overwrite`` when anything is there).
     Returns the metadata written (``metadata.json``).
     """
-    noise = noise or ExplorationNoise()
-    seeds = torch.randint(2**31 - 1, (2,), generator=torch.Generator().manual_seed(seed))
-    env = make_env({}, min(num_envs, n_episodes), seed=int(seeds[0]), **env_kwargs)
+    part = rollout_part("expert", make_policy, n_episodes, behavior, {}, noise)
+    return write_dataset(
+        path, [part], env_kwargs, {"name": "expert", "n_episodes_requested": n_episodes},
+        num_envs=num_envs, seed=seed, chunk_transitions=chunk_transitions, overwrite=overwrite,
+        progress=progress, name=name,
+    )  # fmt: skip
+
+
+def write_dataset(
+    path: str | Path,
+    parts: list[Part],
+    env_kwargs: dict,
+    quality: dict,
+    *,
+    num_envs: int = 1024,
+    seed: int = 0,
+    chunk_transitions: int = 1 << 18,
+    overwrite: bool = False,
+    progress: bool = True,
+    name: str | None = None,
+) -> dict:
+    """Write ``parts`` in turn into one dataset at ``path``; returns its metadata.
+
+    Episode ids continue from part to part (0.. over the dataset). The env (``env_kwargs``,
+    ``min(num_envs, rollout episodes)`` slots) is made once and shared by the rollouts;
+    ``seed`` seeds its goals, the noise and the sampling of stochastic policies, so the data
+    are reproducible for equal arguments. ``metadata["quality"]`` is ``quality`` plus
+    ``parts``: each part's ``source`` record with its ``n_episodes`` and ``summary``
+    (``episode_summary`` of its rows). ``behavior`` and ``noise`` are the part's own for one
+    part, ``{"kind": "mix", ...}`` and the common noise (else ``None`` s) for several.
+    Interrupts (Ctrl-C, SIGTERM) and errors leave nothing at ``path`` (``DatasetWriter``).
+    """
+    if not parts:
+        raise ValueError("a dataset needs at least one part")
+    gen = torch.Generator().manual_seed(seed)
+    seeds = torch.randint(2**31 - 1, (2,), generator=gen)  # env goals, noise; then policies
+    n_rollout = sum(p.n_episodes or 0 for p in parts)
+    env = make_env({}, max(1, min(num_envs, n_rollout)), seed=int(seeds[0]), **env_kwargs)
     low, high = env.action_spec.space.low[0], env.action_spec.space.high[0]
     start = time.perf_counter()
+    spans: list[tuple[int, int]] = []
     with DatasetWriter(path, overwrite=overwrite) as writer:
         with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leaving the writer deletes the write
-            collect(
-                env,
-                make_policy(env),
-                n_episodes,
-                writer.write,
-                noise=noise,
-                rng=torch.Generator().manual_seed(int(seeds[1])),
-                chunk_transitions=chunk_transitions,
-                progress=progress,
-                stop=stop,
-            )
+            ctx = WriteContext(env, torch.Generator().manual_seed(int(seeds[1])), gen,
+                               chunk_transitions, progress, stop)  # fmt: skip
+            n_written = 0
+            for part in parts:
+                first_row, offset = writer.n_transitions, n_written
+
+                def sink(chunk: TensorDict, offset: int = offset) -> None:
+                    nonlocal n_written
+                    if offset:  # a copy: the part's own ids stay as it wrote them
+                        chunk = chunk.clone(False).set("episode", chunk.get("episode") + offset)
+                    writer.write(chunk)
+                    n_written += int(chunk.get(("next", "done")).sum())
+
+                part.write(ctx, sink)
+                spans.append((first_row, writer.n_transitions))
         collect_s = time.perf_counter() - start
         data = writer.consolidate()
         stats = NormStats.compute(
             data.get("observation"), data.get(("next", "reward")), low.float(), high.float()
         )
+        records = []
+        for part, (a, b) in zip(parts, spans, strict=True):
+            summary = episode_summary(data[a:b])
+            records.append({"name": part.name, **part.source,
+                            "n_episodes": summary["n_episodes"], "summary": summary})  # fmt: skip
+        noises = [p.noise for p in parts]
         metadata = {
             "name": name or Path(path).name,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -226,14 +377,15 @@ def generate_dataset(
                 "radius_range": list(env.radius_range),
                 "max_steps": env.max_steps,
             },
-            "behavior": behavior,
-            "noise": asdict(noise),
+            "behavior": parts[0].behavior if len(parts) == 1 else MIX_BEHAVIOR,
+            "noise": noises[0] if noises.count(noises[0]) == len(noises) else NO_NOISE,
             "seed": seed,
-            "num_envs": env.n_envs,
-            "n_episodes": n_episodes,
+            "num_envs": env.n_envs if n_rollout else None,
+            "n_episodes": n_written,
             "obs_dim": env.observation_spec["observation"].shape[-1],
             "act_dim": env.action_spec.shape[-1],
             "normalization": stats.to_dict(),
+            "quality": {**quality, "parts": records},
             "summary": episode_summary(data),
             "timing": {"collect_s": collect_s, "transitions_per_s": len(data) / collect_s},
         }

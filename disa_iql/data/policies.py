@@ -9,10 +9,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from disa_iql.data.generate import Policy
+from disa_iql.errors import ConfigError
 from envs.controllers import ScriptedController
 from envs.soft_snake import SoftSnakeEnv
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 #: env keyword arguments a checkpoint may fix (the dataset config sets goal_region, max_steps)
 CHECKPOINT_ENV_KEYS = ("action_mode", "radius_range")
@@ -36,8 +41,10 @@ def scripted_source(action_mode: str = "paper", gain: float = 8.0) -> BehaviorSo
     )
 
 
-def checkpoint_source(path: str | Path) -> BehaviorSource:
-    """The trained behaviour policy saved at ``path`` (``disa_iql.behavior.checkpoint``)."""
+def checkpoint_source(path: str | Path, deterministic: bool = True) -> BehaviorSource:
+    """The trained behaviour policy saved at ``path`` (``disa_iql.behavior.checkpoint``):
+    its deterministic action (tanh of the mean), or with ``deterministic=False`` an action
+    sampled from its TanhNormal head (torch's global generator)."""
     from disa_iql.behavior.checkpoint import checkpoint_sha256, load_behavior_policy
 
     path = Path(path)
@@ -47,7 +54,7 @@ def checkpoint_source(path: str | Path) -> BehaviorSource:
             "export_dir=checkpoints/behavior), point behavior.checkpoint=PATH at one, or "
             "generate with the scripted controller (behavior_source=scripted)"
         )
-    policy, meta = load_behavior_policy(path, device="cpu")
+    policy, meta = load_behavior_policy(path, device="cpu", deterministic=deterministic)
     env = meta.get("env", {})
     unknown = sorted(set(env) - {*CHECKPOINT_ENV_KEYS, "goal_region", "max_steps"})
     if unknown:
@@ -64,4 +71,26 @@ def checkpoint_source(path: str | Path) -> BehaviorSource:
             "sha256": checkpoint_sha256(path),
             "checkpoint_metadata": meta,
         },
+    )
+
+
+def behavior_from_config(cfg: DictConfig) -> BehaviorSource:
+    """The ``behavior`` node (group ``behavior_source``) as a ``BehaviorSource``."""
+    from hydra.utils import to_absolute_path
+
+    if cfg.kind == "checkpoint":
+        path = Path(to_absolute_path(cfg.checkpoint))
+        if not path.exists():
+            raise ConfigError(
+                f"behavior.checkpoint={cfg.checkpoint}: no behaviour checkpoint at {path}; train "
+                "one (python -m disa_iql.behavior, export_dir=checkpoints/behavior), point "
+                "behavior.checkpoint=PATH at one, or use the scripted controller "
+                "(behavior_source=scripted)"
+            )
+        return checkpoint_source(path)
+    if cfg.kind == "scripted":
+        return scripted_source(action_mode=cfg.action_mode, gain=cfg.gain)
+    raise ConfigError(
+        f"behavior.kind={cfg.kind!r}: must be 'checkpoint' or 'scripted' "
+        "(behavior_source=checkpoint or behavior_source=scripted)"
     )
