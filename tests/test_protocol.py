@@ -32,7 +32,8 @@ from disa_iql.reproduce.attribution import (
 )
 from disa_iql.reproduce.collect import Cell, CellRuns, Run
 from disa_iql.reproduce.grid import algo_name
-from disa_iql.train.app import CONFIG_DIR, _flatten, run
+from disa_iql.train.app import CONFIG_DIR, run
+from disa_iql.train.runkey import flatten as _flatten
 
 
 def _config(algo: str, *overrides: str) -> dict:

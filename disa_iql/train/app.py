@@ -57,7 +57,6 @@ from disa_iql.train.checkpoint import (
     load_resumable,
 )
 from disa_iql.train.config import (
-    RUNTIME_KEYS,
     ConfigError,
     apply_experiment_learning_rate,
     check_dataset_matches,
@@ -65,12 +64,12 @@ from disa_iql.train.config import (
     describe_identity,
     resolve_device,
     seed_run_dirs,
-    upgrade_config,
     validate,
 )
 from disa_iql.train.lock import LOCK_FILE, RunLock
 from disa_iql.train.loop import train_loop
-from disa_iql.train.seed_run import DATASET_KEY, SeedRun
+from disa_iql.train.runkey import DATASET_KEY, identity
+from disa_iql.train.seed_run import SeedRun
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 #: the files the app writes in a run directory (atomically: temporaries of these names)
@@ -87,28 +86,9 @@ DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
 PERMISSION_ERRNOS = frozenset({errno.EACCES, errno.EPERM})
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            flat |= _flatten(value, f"{prefix}{key}.")
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
-def _identity(config: dict[str, Any]) -> dict[str, Any]:
-    """The config keys that define a run (runtime keys such as ``device`` excluded), in
-    today's layout (:func:`upgrade_config`: runs recorded before ``algo.penalty`` match)."""
-    config = {k: v for k, v in config.items() if k != DATASET_KEY}
-    flat = _flatten(upgrade_config(config))
-    return {k: v for k, v in flat.items() if not any(k.startswith(r) for r in RUNTIME_KEYS)}
-
-
-#: the config keys whose values become directories of the run and sweep paths (train.yaml)
 def _changes(saved: dict[str, Any], now: dict[str, Any]) -> str:
     """``key: saved -> now`` for every identity key that differs (``""``: the same run)."""
-    a, b = _identity(saved), _identity(now)
+    a, b = identity(saved), identity(now)
     changed = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
     return ", ".join(f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in changed)
 

@@ -34,10 +34,7 @@ from disa_iql.train.checkpoint import (
 )
 from disa_iql.train.config import MATMUL_DTYPES, dataset_identity
 from disa_iql.train.figures import plot_training_curves
-
-#: the key of ``config.json`` and ``results.json`` holding the dataset's identity
-#: (:func:`~disa_iql.train.config.dataset_identity`); the run's config is the rest
-DATASET_KEY = "dataset_identity"
+from disa_iql.train.runkey import DATASET_KEY
 
 
 def make_buffer(
