@@ -70,22 +70,29 @@ train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood s
 multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
 
-.PHONY: reproduce-tables ablate-penalties ablate-baselines attribute shifts
+.PHONY: study reproduce-tables ablate-penalties ablate-baselines attribute shifts precision
 PROFILE ?= default
-reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/REPORT.md (PROFILE=default|smoke|paper)
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) $(ARGS)
+STUDY ?= tables
+study: $(STAMP)  ## any registered study (docs/studies.md) -> results/<study>/REPORT.md (STUDY=..., PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=$(STUDY) $(ARGS)
 
-ablate-penalties: $(STAMP)  ## every penalty x seeds on ood -> results/ABLATION.md (PROFILE=...)
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=ablation $(ARGS)
+reproduce-tables: $(STAMP)  ## Tables I and II + figures -> results/tables/REPORT.md (PROFILE=default|smoke|paper)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=tables $(ARGS)
 
-attribute: $(STAMP)  ## IQL and DiSA-IQL under the authors' protocol, switch by switch -> results/ATTRIBUTION.md
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=attribution $(ARGS)
+ablate-penalties: $(STAMP)  ## every penalty x seeds on ood, the penalty scale -> results/ablation/REPORT.md (PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=ablation $(ARGS)
 
-shifts: $(STAMP)  ## every algorithm on in_dist, ood, quarter, radial: seen vs unseen goals -> results/SHIFTS.md
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=shifts $(ARGS)
+attribute: $(STAMP)  ## IQL and DiSA-IQL under the authors' protocol, switch by switch -> results/attribution/REPORT.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=attribution $(ARGS)
 
-ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/BASELINES.md (PROFILE=...)
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) what=baselines $(ARGS)
+shifts: $(STAMP)  ## every algorithm on in_dist, ood, quarter, radial: seen vs unseen goals -> results/shifts/REPORT.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=shifts $(ARGS)
+
+ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/baselines/REPORT.md (PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=baselines $(ARGS)
+
+precision: $(STAMP)  ## BC/IQL/DiSA-IQL in bf16 beside fp32 -> results/precision/REPORT.md (PROFILE=...)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=precision $(ARGS)
 
 .PHONY: crosscheck
 CROSSCHECK_VENV := .venv-crosscheck
@@ -96,8 +103,8 @@ $(CROSSCHECK_VENV)/.installed:  # a separate venv: d3rlpy is never a dependency 
 	fi
 	touch $@
 
-crosscheck: $(STAMP) $(CROSSCHECK_VENV)/.installed  ## d3rlpy BC/IQL (CQL: ARGS=--cql-seeds 0) vs ours -> results/CROSSCHECK.md
-	$(PY) benchmarks/crosscheck_d3rlpy.py $(ARGS)
+crosscheck: $(STAMP) $(CROSSCHECK_VENV)/.installed  ## d3rlpy BC/IQL (CQL: ARGS='study.algos=[bc,iql,cql]') vs ours -> results/crosscheck/REPORT.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=crosscheck $(ARGS)
 
 .PHONY: test-ray test-minari
 RAY_VENV := .venv-ray

@@ -37,8 +37,9 @@ from disa_iql.algorithms import make_algorithm  # noqa: E402
 from disa_iql.evaluate import evaluate_policy  # noqa: E402
 from disa_iql.networks import make_actor  # noqa: E402
 from disa_iql.reproduce.config import register_reproduce_configs  # noqa: E402
-from disa_iql.reproduce.grid import stackable  # noqa: E402
 from disa_iql.runinfo import machine, native_cpu_bf16  # noqa: E402
+from disa_iql.study.launch import stackable  # noqa: E402
+from disa_iql.study.registry import load_builtin  # noqa: E402
 from disa_iql.train.app import CONFIG_DIR  # noqa: E402
 
 
@@ -87,6 +88,7 @@ def main() -> None:
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
     register_reproduce_configs()
+    load_builtin()  # the study group's configs (reproduce.yaml's default study)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         profile = compose("reproduce").profile
     runs_per_algo = len(profile.tasks) * len(profile.seeds)

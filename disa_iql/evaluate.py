@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 
 from disa_iql.runinfo import write_json
 from envs.factory import make_env
-from envs.goals import RADIUS_RANGE, goal_half, goal_sector, in_goal_region, sample_goals
+from envs.goals import RADIUS_RANGE, goal_sector, in_goal_region, sample_goals
 from envs.render import save_rollouts_png
 from envs.rollout import EpisodeBatch, run_episodes
 
@@ -74,7 +74,6 @@ def evaluate_policy(
     n_goals: int = EVAL_GOALS,
     seed: int = EVAL_SEED,
     max_steps: int = 150,
-    per_half: bool = False,
     device: torch.device | str = "cpu",
     goal_region: str = "full",
     radius_range: tuple[float, float] = RADIUS_RANGE,
@@ -84,9 +83,7 @@ def evaluate_policy(
     """Run ``policy`` once on each evaluation goal, all in one batched env.
 
     The goals are the first ``n_goals`` of the fixed set of ``goal_region`` and
-    ``radius_range`` (m). With ``per_half`` the metrics are also reported for goals in the left
-    half (x < 0, ``left_`` prefix: seen in an ``ood`` dataset) and the right half (``right_``
-    prefix: unseen); with ``per_sector`` for each 90 degree sector (``sector<k>_`` prefix,
+    ``radius_range`` (m). With ``per_sector`` the metrics are also reported for each 90 degree sector (``sector<k>_`` prefix,
     :func:`envs.goals.goal_sector`; sector 1 is the ``quarter`` region). With ``seen``, a
     dataset's ``(goal_region, radius_range)``, also for the goals inside it (``seen_``) and
     outside it (``unseen_``), each where there is one.
@@ -101,10 +98,6 @@ def evaluate_policy(
         goals = evaluation_goals(n_goals, seed, goal_region, radius_range).to(device)
         ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)
-    if per_half:
-        left = goal_half(ep.goals)
-        metrics |= episode_metrics(_select(ep, left), "left_")
-        metrics |= episode_metrics(_select(ep, ~left), "right_")
     if per_sector:
         sector = goal_sector(ep.goals)
         for k in range(4):

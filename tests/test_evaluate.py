@@ -37,13 +37,13 @@ def test_goals_are_a_fixed_prefix_of_the_500():
 
 def test_failures_count_the_step_limit_and_rng_is_untouched():
     state = torch.get_rng_state()
-    result = evaluate_policy(_still, n_goals=6, max_steps=12, per_half=True)
+    result = evaluate_policy(_still, n_goals=6, max_steps=12, seen=("left", (0.3, 0.8)))
     assert torch.equal(torch.get_rng_state(), state)
     m = result.metrics
     assert m["success_rate"] == 0.0 and m["average_steps"] == 12.0
     assert m["average_return"] == pytest.approx(result.episodes.returns.double().mean().item())
     left = evaluation_goals(6)[:, 0] < 0
-    assert m["left_final_distance"] == pytest.approx(
+    assert m["seen_final_distance"] == pytest.approx(
         result.episodes.final_distance[left].double().mean().item()
     )
 
@@ -58,7 +58,8 @@ def test_checkpoint_policy_is_deterministic(checkpoint):
 def test_cli_writes_metrics_trajectories_and_figure(checkpoint, tmp_path):
     args = [str(checkpoint), "--task", "ood", "--goals", "8", "--max-steps", "20"]
     metrics = main([*args, "--device", "cpu", "--out", str(tmp_path)])
-    assert {"success_rate", "left_success_rate", "right_average_steps"} <= set(metrics)
+    assert {"success_rate", "seen_success_rate", "unseen_average_steps"} <= set(metrics)
+    assert not any(k.startswith(("left_", "right_")) for k in metrics)  # one vocabulary
     assert read_json(tmp_path / "metrics.json") == metrics
     with np.load(tmp_path / "trajectories.npz") as f:
         assert f["com"].shape[:2] == (8, 21) and f["goals"].shape == (8, 2)

@@ -61,13 +61,11 @@ def test_each_algorithm_trains_and_writes_results(tiny_dataset, tmp_path, algo):
 
 def test_ood_task_reports_each_half(ood_dataset, tmp_path):
     results = run(compose_train(ood_dataset, "task=ood", algo="iql"), tmp_path)
-    for half in ("left_", "right_"):
-        assert {f"{half}{m}" for m in METRICS} <= set(results["metrics"])
-    for half, part in (("left_", "seen_"), ("right_", "unseen_")):  # the data's region: x < 0
-        assert (
-            results["metrics"][f"{part}success_rate"] == results["metrics"][f"{half}success_rate"]
-        )
-    assert "eval_right_success_rate" in read_json(tmp_path / "metrics.json")[1]
+    for part in ("seen_", "unseen_"):  # the data's region (x < 0) and the other half
+        assert {f"{part}{m}" for m in METRICS} <= set(results["metrics"])
+    rows = read_json(tmp_path / "metrics.json")
+    assert not any(k.startswith(("left_", "right_", "eval_left_", "eval_right_"))
+                   for k in [*results["metrics"], *(k for r in rows for k in r)])  # fmt: skip
 
 
 @pytest.mark.parametrize(

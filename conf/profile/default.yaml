@@ -12,7 +12,8 @@ data_dir: data/default
 seeds: [0, 1, 2]
 stack_seeds: true   # each stackable algorithm's seeds in one job: 1.05-1.3x here in fp32 (BENCHMARKS.md)
 algos: [cql_fast, disa_iql, iql, bc]   # longest jobs first: the parallel launcher ends sooner
-ablation_seeds: [0, 1, 2]
-ablation_scales: [0.03, 0.1, 0.3, 1, 3]   # the penalty-scale study of `make ablate-penalties`
-# `make attribute`: beyond the switches, DiSA-IQL under `authors` with the authors' update order
-attribution_extra: [["algo.update_order=sequential"]]
+studies:   # this profile's options of single studies (disa_iql/study/specs/<name>.py)
+  ablation:
+    scales: [0.03, 0.1, 0.3, 1, 3]   # the penalty-scale study of `make ablate-penalties`
+  attribution:   # beyond the switches, DiSA-IQL under `authors` with the authors' update order
+    extra: [["algo.update_order=sequential"]]

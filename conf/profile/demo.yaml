@@ -13,4 +13,5 @@ seeds: [0]
 algos: [disa_iql, iql, bc]
 results_dir: outputs/demo
 logger: csv
-ablation_seeds: [0]
+studies:
+  ablation: {seeds: [0]}

@@ -12,4 +12,3 @@ data_dir: data
 seeds: [0, 1, 2, 3, 4]
 algos: [cql, disa_iql, iql, bc]
 results_dir: results/paper
-ablation_seeds: [0, 1, 2, 3, 4]

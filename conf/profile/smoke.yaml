@@ -12,7 +12,8 @@ stack_seeds: true   # as the default profile (and so the tests run the stacked g
 algos: [cql_fast, disa_iql, iql, bc]
 results_dir: results/smoke
 logger: csv
-ablation_seeds: [0]
+studies:
+  ablation: {seeds: [0]}
 train_overrides:
   - algo.hidden_sizes=[64,64]
   - experiment.steps=100

@@ -1,5 +1,5 @@
 # Out-of-distribution task (Table II): data from the left half only (x < 0), evaluated on the
-# full annulus and per half (left = seen, right = unseen).
+# full annulus; its final evaluation scores the seen (left) and unseen (right) half apart.
 defaults:
   - task_schema
   - _self_
@@ -7,4 +7,3 @@ defaults:
 name: ood
 dataset: ${data_dir}/ood
 goal_region: left
-per_half: true

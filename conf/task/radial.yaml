@@ -1,5 +1,5 @@
 # Radial shift: data from goals at r in [0.3, 0.55] m, evaluated on the outer ring [0.55, 0.8] m
-# (every evaluation goal unseen), per half.
+# (every evaluation goal unseen).
 defaults:
   - task_schema
   - _self_
@@ -8,4 +8,3 @@ name: radial
 dataset: ${data_dir}/radial
 radius_range: [0.3, 0.55]
 eval_radius_range: [0.55, 0.8]
-per_half: true

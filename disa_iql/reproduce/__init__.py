@@ -1,7 +1,3 @@
-"""Reproduction of the paper's Tables I and II, its figures and the penalty ablation.
-
-``python -m disa_iql.reproduce profile=default`` (``make reproduce-tables``): datasets, one Hydra
-multirun of the training app over the grid, then ``<results_dir>/REPORT.md`` with tables
-(mean and 95% bootstrap CI over seeds, the paper's values beside), LaTeX copies and figures.
-``what=ablation`` (``make ablate-penalties``) writes ``ABLATION.md`` instead.
-"""
+"""The command line of the studies: ``python -m disa_iql.reproduce study=<name>`` runs the spec
+of :mod:`disa_iql.study` registered as ``<name>`` (``make reproduce-tables``, ``make
+ablate-penalties``, ... call it) and writes ``<results_dir>/<name>/REPORT.md``."""

@@ -1,4 +1,4 @@
-from disa_iql.reproduce.app import main
+from disa_iql.reproduce.app import cli
 
 if __name__ == "__main__":
-    main()
+    cli()

@@ -9,7 +9,7 @@ builds it at step 0 (same seed, dataset, preprocessing and visit counts) with th
 ``alpha_0 = 1``, and the mean of ``P`` over ``--batches`` batches is recorded: the penalty's
 scale in the units of the run (reward units for ``count``, value units for the divergence
 kinds, whose ``V(s')`` is that of the freshly initialised value network). The penalty-scale
-study (:mod:`disa_iql.reproduce.penalty_scale`) divides by these to put every kind on the
+study (:mod:`disa_iql.study.specs.ablation`) divides by these to put every kind on the
 count penalty's nominal scale.
 """
 

@@ -42,8 +42,9 @@ class TaskConfig:
 
     ``goal_region``, ``radius_range`` and ``action_mode`` must match the dataset's metadata;
     evaluation goals come from ``eval_goal_region`` and ``eval_radius_range`` (the full
-    annulus by default) and are also scored per half with ``per_half`` (left = seen in an
-    ``ood`` dataset, right = unseen) and per 90 degree sector with ``per_sector``.
+    annulus by default) and are also scored per 90 degree sector with ``per_sector``; the final
+    evaluation scores the goals inside the dataset's region (``seen_``) and outside it
+    (``unseen_``).
     """
 
     name: str = MISSING
@@ -53,10 +54,12 @@ class TaskConfig:
     action_mode: str = "paper"
     eval_goal_region: str = "full"
     eval_radius_range: list[float] = field(default_factory=lambda: list(RADIUS_RANGE))  # m
-    per_half: bool = False
     per_sector: bool = False
 
 
+#: the task keys of earlier runs that no longer exist: ``per_half`` scored the left / right
+#: halves, now the dataset region's ``seen_`` / ``unseen_`` goals of every run
+TASK_KEYS_REMOVED = ("per_half",)
 #: the task keys added after runs were recorded, at their defaults (what those runs had)
 TASK_DEFAULTS = {
     k: v
@@ -241,7 +244,8 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     the top-level ``penalty`` moves into ``algo`` for a penalised algorithm and is dropped
     for the others (it was recorded but unused), the unused ``algo.batch_size`` goes, and
     runs from before ``experiment.precision`` were float32 and those from before the task's
-    radius and sector keys had their defaults (the full annulus, no sectors), as those from
+    radius and sector keys had their defaults (the full annulus, no sectors; the removed
+    ``per_half`` goes), as those from
     before the keys of :data:`ALGO_KEYS_ADDED` and :data:`PENALTY_KEYS_ADDED` had theirs."""
     config = dict(config)
     penalty = config.pop("penalty", None)
@@ -253,7 +257,8 @@ def upgrade_config(config: dict[str, Any]) -> dict[str, Any]:
     if "experiment" in config:
         config["experiment"] = {"precision": Precision.fp32.value, **config["experiment"]}
     if "task" in config:
-        config["task"] = {**TASK_DEFAULTS, **config["task"]}
+        task = {k: v for k, v in config["task"].items() if k not in TASK_KEYS_REMOVED}
+        config["task"] = {**TASK_DEFAULTS, **task}
     return config
 
 

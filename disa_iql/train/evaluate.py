@@ -17,6 +17,7 @@ from disa_iql.errors import output_errors, reported_errors
 from disa_iql.evaluate import EVAL_GOALS, evaluate_policy, save_evaluation
 from disa_iql.train.checkpoint import load_policy
 from disa_iql.train.config import resolve_device
+from envs.goals import RADIUS_RANGE
 
 
 def _positive_int(text: str) -> int:
@@ -48,18 +49,18 @@ def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
     device = resolve_device(args.device)
     policy, meta, step = load_policy(args.checkpoint, device)
     task = meta.config["task"]
-    per_half = task["per_half"] if args.task is None else args.task == "ood"
+    region = {"in_dist": "full", "ood": "left"}.get(args.task, task["goal_region"])
     start = time.perf_counter()
     result = evaluate_policy(
         policy,
         action_mode=task["action_mode"],
         n_goals=args.goals,
         max_steps=args.max_steps,
-        per_half=per_half,
         device=device,
         goal_region=task["eval_goal_region"],
         radius_range=tuple(task["eval_radius_range"]),
         per_sector=task["per_sector"],
+        seen=(region, tuple(task.get("radius_range", RADIUS_RANGE))),
     )
     seconds = time.perf_counter() - start
     out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"

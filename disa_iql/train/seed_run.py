@@ -167,7 +167,7 @@ class SeedRun:
         task, exp = self.cfg.task, self.cfg.experiment
         return evaluate_policy(
             self.policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
-            per_half=task.per_half, device=self.device, goal_region=task.eval_goal_region,
+            device=self.device, goal_region=task.eval_goal_region,
             radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector, seen=seen,
         )  # fmt: skip
 

@@ -1,0 +1,1 @@
+"""The built-in studies, one module each (importing it registers the study)."""
