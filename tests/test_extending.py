@@ -17,9 +17,9 @@ DOC = ROOT / "docs" / "extending.md"
 BLOCK = re.compile(r"<!-- file: (?P<path>\S+) -->\n```python\n(?P<code>.*?)```", re.S)
 
 
-def write_plugin(where: Path) -> dict[str, str]:
-    """The doc's ``<!-- file: ... -->`` python blocks as files under ``where``."""
-    files = {m["path"]: m["code"] for m in BLOCK.finditer(DOC.read_text())}
+def write_plugin(where: Path, doc: Path = DOC) -> dict[str, str]:
+    """The ``<!-- file: ... -->`` python blocks of ``doc`` as files under ``where``."""
+    files = {m["path"]: m["code"] for m in BLOCK.finditer(doc.read_text())}
     for rel, code in files.items():
         (where / rel).parent.mkdir(parents=True, exist_ok=True)
         (where / rel).write_text(code)

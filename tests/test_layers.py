@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("envs", "disa_iql", "benchmarks")
 TOP = "top level: benchmarks > disa_iql > envs"
-CORE = "disa_iql: reproduce > train > the library core's tiers"
+CORE = "disa_iql: reproduce > study > train > the library core's tiers"
 CYCLES = "no import cycles between sibling modules, in every package"
 
 

@@ -11,20 +11,16 @@ import pytest
 import torch
 from data_helpers import make_tiny_dataset
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from test_reproduce import _reproduce
 
 from disa_iql.data import open_dataset
 from disa_iql.errors import ConfigError
 from disa_iql.evaluate import evaluate_policy, evaluation_goals
-from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.reproduce.shifts import (
-    ShiftCell,
-    difference_table,
-    plot_sectors,
-    sector_table,
-    seen_unseen,
-    shift_table,
-)
+from disa_iql.study.records import CellRuns, Run, seen_unseen
+from disa_iql.study.results import Results
+from disa_iql.study.spec import Context
+from disa_iql.study.specs.shifts import Shifts
 from disa_iql.train.app import CONFIG_DIR
 from disa_iql.train.config import check_dataset_matches
 from envs.controllers import ScriptedController
@@ -116,65 +112,67 @@ def test_final_evaluation_splits_seen_and_unseen_goals():
     assert "seen_success_rate" not in outer.metrics and "unseen_success_rate" in outer.metrics
 
 
-def _run(region: str, radii: list[float], **metrics: float) -> Run:
-    config = {"task": {"goal_region": region, "radius_range": radii}}
-    return Run(0, Path("."), metrics, [], 0.0, config)
-
-
 def test_seen_unseen_from_the_metrics_and_for_runs_from_before_them():
-    new = _run("quarter", [0.3, 0.8], success_rate=0.7, seen_success_rate=0.9,
-               unseen_success_rate=0.6)  # fmt: skip
-    assert seen_unseen(new) == pytest.approx({"all": 70.0, "seen": 90.0, "unseen": 60.0,
-                                              "gap": 30.0})  # fmt: skip
-    old_ood = _run("left", [0.3, 0.8], success_rate=0.9, left_success_rate=0.95,
-                   right_success_rate=0.85)  # fmt: skip
-    assert seen_unseen(old_ood) == pytest.approx({"all": 90.0, "seen": 95.0, "unseen": 85.0,
-                                                  "gap": 10.0})  # fmt: skip
-    assert seen_unseen(_run("full", [0.3, 0.8], success_rate=0.99)) == {"all": 99.0, "seen": 99.0}
-    radial = _run("full", [0.3, 0.55], success_rate=0.4, unseen_success_rate=0.4)
-    assert seen_unseen(radial) == {"all": 40.0, "unseen": 40.0}
+    quarter = {"goal_region": "quarter", "radius_range": [0.3, 0.8]}
+    new = {"success_rate": 0.7, "seen_success_rate": 0.9, "unseen_success_rate": 0.6}
+    assert seen_unseen(new, quarter) == new
+    ood = {"goal_region": "left", "radius_range": [0.3, 0.8]}
+    old_ood = {"success_rate": 0.9, "left_success_rate": 0.95, "right_success_rate": 0.85,
+               "left_average_steps": 40.0}  # fmt: skip
+    assert seen_unseen(old_ood, ood) == {"success_rate": 0.9, "seen_success_rate": 0.95,
+                                         "unseen_success_rate": 0.85,
+                                         "seen_average_steps": 40.0}  # fmt: skip
+    full = {"goal_region": "full", "radius_range": [0.3, 0.8]}
+    assert seen_unseen({"success_rate": 0.99}, full) == {"success_rate": 0.99,
+                                                         "seen_success_rate": 0.99}  # fmt: skip
+    radial = {"goal_region": "full", "radius_range": [0.3, 0.55]}
+    both = {"success_rate": 0.4, "unseen_success_rate": 0.4, "left_success_rate": 0.3}
+    assert seen_unseen(both, radial) == {"success_rate": 0.4, "unseen_success_rate": 0.4}
 
 
-def _cell(algo: str, successes: list[float], **sectors: list[float]) -> ShiftCell:
+def _cell(algo: str, successes: list[float], missing: list[int] = (), **sectors) -> CellRuns:
     runs = []
     for k, rate in enumerate(successes):
         extra = {name: values[k] for name, values in sectors.items()}
-        runs.append(_run("quarter", [0.3, 0.8], success_rate=rate, seen_success_rate=1.0,
-                         unseen_success_rate=rate, **extra))  # fmt: skip
-    return ShiftCell(CellRuns(Cell("quarter", algo, "count"), runs), [seen_unseen(r) for r in runs])
+        metrics = {"success_rate": rate, "seen_success_rate": 1.0, "unseen_success_rate": rate}
+        runs.append(Run(k, Path(algo, str(k)), {**metrics, **extra}, [], 0.0, {}))
+    return CellRuns("defaults", "quarter", algo, runs, list(missing))
+
+
+def _report(cells: list[CellRuns], tmp_path: Path) -> list[str]:
+    ctx = Context(OmegaConf.create({"reference": "iql"}), {}, ["quarter"], [], [0, 1], "", [])
+    r = Results(ctx, {(c.arm, c.task, c.algo): c for c in cells}, 1000, tmp_path)
+    return Shifts().report(r)
 
 
 def test_sector_and_difference_tables_by_hand(tmp_path):
     sectors = {f"sector{k}_success_rate": [0.1 * k, 0.1 * k + 0.2] for k in range(4)}
-    found = {("quarter", "iql"): _cell("iql", [0.5, 0.6], **sectors),
-             ("quarter", "disa_iql"): _cell("disa_iql", [0.7, 0.8])}  # fmt: skip
-    table = sector_table(found, ["quarter"], ["iql", "disa_iql"], 1000)
-    assert len(table) == 3  # DiSA-IQL's runs have no sector metrics: no row
-    assert table[2].startswith("| quarter | IQL | 10.0 [") and "| 40.0 [" in table[2]
-    partial = _cell("iql", [0.5], **sectors)
-    partial.runs.missing = [1, 2]
-    rows = shift_table({("quarter", "iql"): partial}, ["quarter"], ["iql"], 1000)
-    assert rows[2] == "| quarter | IQL (1 of 3 seeds) | 50.0 | 100.0 | 50.0 | +50.0 |"  # no CI
-    diffs = difference_table(found, ["quarter"], ["iql", "disa_iql"], "iql", 1000)
+    lines = _report([_cell("iql", [0.5, 0.6], **sectors), _cell("disa_iql", [0.7, 0.8])], tmp_path)
+    start, end = lines.index("## Success per sector"), lines.index("## Penalised minus reference")
+    section = lines[start:end]
+    rows = [ln for ln in section if ln.startswith("| quarter |")]
+    assert len(rows) == 1  # DiSA-IQL's runs have no sector metrics: no row
+    assert rows[0].startswith("| quarter | IQL | 10.0 [") and "| 40.0 [" in rows[0]
+    partial = _report([_cell("iql", [0.5], missing=[1, 2], **sectors)], tmp_path)
+    assert "| quarter | IQL (1 of 3 seeds) | 50.0 | 100.0 | 50.0 | +50.0 |" in partial  # no CI
+    (diff,) = [ln for ln in lines if ln.startswith("| quarter | DiSA-IQL - IQL |")]
     # all goals: mean(70, 80) - mean(50, 60) = +20 points; the same on the unseen goals
-    assert (
-        diffs[2].startswith("| quarter | DiSA-IQL - IQL | +20.0 [") and diffs[2].count("+20.0") == 2
-    )
-    assert difference_table(found, ["quarter"], ["disa_iql"], "iql", 1000) == []
-    png = plot_sectors(tmp_path / "sectors.png", found, "quarter", ["iql", "disa_iql"], 1000)
+    assert diff.startswith("| quarter | DiSA-IQL - IQL | +20.0 [") and diff.count("+20.0") == 2
+    assert "## Penalised minus reference" not in "\n".join(partial)  # no penalised algorithm
+    png = tmp_path / "figures" / "sectors_quarter.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow  # about a minute; the attribution smoke study runs by default
 def test_smoke_shifts_end_to_end(tmp_path):
-    output = _reproduce(tmp_path, "what=shifts", "profile.algos=[bc]",
-                        "profile.shift_tasks=[quarter,radial]")  # fmt: skip
-    results = tmp_path / "results"
-    report = (results / "SHIFTS.md").read_text()
+    output = _reproduce(tmp_path, "study=shifts", "profile.algos=[bc]",
+                        "study.tasks=[quarter,radial]")  # fmt: skip
+    results = tmp_path / "results" / "shifts"
+    report = (results / "REPORT.md").read_text()
     assert "missing" not in report
     assert re.search(r"\| quarter \| BC \| \S+ \[.*\] \| \S+ \[.*\] \| \S+ \[.*\] \| [+-]", report)
     assert re.search(r"\| radial \| BC \| (\S+ \[.*\]) \| - \| \1 \| - \|", report)
     assert "| quarter | BC |" in output  # the table is the printed summary
     png = results / "figures" / "shift_severity.png"
     assert png.read_bytes()[:4] == b"\x89PNG" and "figures/shift_severity.png" in report
-    assert len((results / "shifts_runs.csv").read_text().splitlines()) == 1 + 2 * 2
+    assert len((results / "runs.jsonl").read_text().splitlines()) == 2 * 2

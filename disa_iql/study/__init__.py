@@ -7,6 +7,7 @@ reads them back and writes ``<results_dir>/<study>/{REPORT.md, runs.jsonl, figur
 the hand-written ``NOTES.md`` appended. ``docs/studies.md`` writes one from a plugin package.
 """
 
+from disa_iql.study.base import Study
 from disa_iql.study.registry import STUDIES, register_study
 from disa_iql.study.spec import (
     RETURN,
@@ -18,7 +19,6 @@ from disa_iql.study.spec import (
     Context,
     Contrast,
     Metric,
-    Study,
     StudyOptions,
     verdict,
 )

@@ -79,9 +79,8 @@ def run_study(cfg: DictConfig, command: str, overrides: list[str]) -> Path | Non
         )
     out = Path(ctx.profile.results_dir).resolve() / opts.name
     out.mkdir(parents=True, exist_ok=True)
-    report = write_report(
-        study, Results(ctx, found, cfg.bootstrap_samples, out), out, time.perf_counter() - t0
-    )
+    r = Results(ctx, found, cfg.bootstrap_samples, out)
+    report = write_report(study.title, study.report(r), r, out, time.perf_counter() - t0)
     body = report.read_text().split("\n## ", 1)[-1].split("\n## Notes (hand-written")[0]
     print("\n" + "\n".join(ln for ln in ("## " + body).splitlines() if ln.startswith(("#", "|"))))
     print(f"report: {report}")

@@ -10,7 +10,7 @@ import pkgutil
 from hydra.core.config_store import ConfigStore
 
 from disa_iql.errors import ConfigError
-from disa_iql.study.spec import Study
+from disa_iql.study.base import Study
 
 STUDIES: dict[str, Study] = {}
 

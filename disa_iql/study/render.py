@@ -8,7 +8,7 @@ import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -18,11 +18,8 @@ from disa_iql.algorithms import algo_label
 from disa_iql.runinfo import code_version, machine
 from disa_iql.study.records import CellRuns
 from disa_iql.study.results import Results, format_estimate
-from disa_iql.study.spec import verdict
+from disa_iql.study.spec import Contrast, Metric, verdict
 from disa_iql.study.stats import Estimate
-
-if TYPE_CHECKING:
-    from disa_iql.study.spec import Study
 
 
 def display_path(path: Path | str) -> str:
@@ -232,16 +229,15 @@ def write_runs(path: Path, r: Results) -> Path:
     return path
 
 
-def write_report(study: Study, r: Results, out: Path, wall_s: float) -> Path:
-    """``REPORT.md`` and ``runs.jsonl`` in ``out`` (the body's figures are already there)."""
-    body = study.report(r)
+def write_report(title: str, body: list[str], r: Results, out: Path, wall_s: float) -> Path:
+    """``REPORT.md`` (the header, ``body``, the notes) and ``runs.jsonl`` in ``out``."""
     report = out / "REPORT.md"
-    report.write_text("\n".join([*header(study.title, r, wall_s), *body, *notes(out)]))
+    report.write_text("\n".join([*header(title, r, wall_s), *body, *notes(out)]))
     write_runs(out / "runs.jsonl", r)
     return report
 
 
-def default_report(study: Study, r: Results) -> list[str]:
+def default_report(r: Results, metrics: Sequence[Metric], contrasts: list[Contrast]) -> list[str]:
     """Per task: every cell's metrics, the study's contrasts with their verdicts (the
     generated reading) and a bar chart of the first metric per arm and algorithm."""
     out, lines = r.out, []
@@ -249,14 +245,14 @@ def default_report(study: Study, r: Results) -> list[str]:
         cells = r.of(task=task)
         if not cells:
             continue
-        head = ["arm", "algorithm", *(m.title for m in study.metrics)]
+        head = ["arm", "algorithm", *(m.title for m in metrics)]
         rows = [
-            [c.arm, algo_label(c.algo) + c.seeds_note, *(r.text(c, m) for m in study.metrics)]
+            [c.arm, algo_label(c.algo) + c.seeds_note, *(r.text(c, m) for m in metrics)]
             for c in cells
         ]
         lines += [f"## {task}", "", *md_table(head, rows, left=2), ""]
-        if contrasts := study.contrasts(r.ctx):
-            metric = study.metrics[0]
+        if contrasts := contrasts:
+            metric = metrics[0]
             found = [(c.label, r.contrast(c, task, metric)) for c in contrasts]
             rows = [
                 [label, format_estimate(e, metric.decimals, signed=True), verdict(e)]
@@ -266,15 +262,15 @@ def default_report(study: Study, r: Results) -> list[str]:
             lines += [""]
         arms = list(dict.fromkeys(c.arm for c in cells))
         series = {
-            algo_label(a): [r.estimate(r.cell(arm, task, a), study.metrics[0]) for arm in arms]
+            algo_label(a): [r.estimate(r.cell(arm, task, a), metrics[0]) for arm in arms]
             for a in dict.fromkeys(c.algo for c in cells)
         }
         png = bar_figure(
             out / "figures" / f"{task}.png",
             arms,
             series,
-            study.metrics[0].title,
-            f"{task}: {study.metrics[0].title} (mean, 95% CI)",
+            metrics[0].title,
+            f"{task}: {metrics[0].title} (mean, 95% CI)",
         )
         lines += [f"![{task}]({png.relative_to(out)})", ""]
     return lines

@@ -168,63 +168,67 @@ def missing(
     return out
 
 
+Job = tuple[str, list[str], list[str], list[int], str | None, tuple[str, ...]]
+
+
 def commands(
     ctx: Context, todo: list[tuple[Cell, int, Path]], launcher: str, n_jobs: int
 ) -> list[tuple[str, list[str]]]:
-    """``(label, multirun)`` training ``todo`` (the training app's cells): per arm, one grid
-    of its missing algorithms x tasks x seeds where that is exactly what is missing, else one
-    per algorithm and task."""
-    out = []
+    """``(label, multirun)`` training ``todo`` (the training app's cells): per arm and set of
+    overrides, one grid of the missing algorithms x tasks x seeds where that is exactly what
+    is missing (else one per algorithm and task); arms that differ in one override's value
+    only (``penalty=tv``, ``penalty=kl``) share one multirun sweeping it."""
+    jobs: list[Job] = []
     for arm in dict.fromkeys(c.arm for c, _, _ in todo if c.arm.runner == "train"):
-        mine = [(c, s) for c, s, _ in todo if c.arm == arm]
-        algos = list(dict.fromkeys(c.algo for c, _ in mine))
-        tasks = list(dict.fromkeys(c.task for c, _ in mine))
-        seeds = sorted({s for _, s in mine})
-        whole = len(mine) == len(algos) * len(tasks) * len(seeds)
-        parts = (
-            [(algos, tasks, seeds)]
-            if whole
-            else [
-                ([a], [t], sorted(s for c, s in mine if (c.algo, c.task) == (a, t)))
-                for a, t in dict.fromkeys((c.algo, c.task) for c, _ in mine)
-            ]
+        penalty = None if _sets(list(arm.overrides), "penalty") else ctx.profile.penalty
+        groups: dict[tuple[str, ...], list[tuple[Cell, int]]] = {}
+        for c, s, _ in todo:
+            if c.arm == arm:
+                groups.setdefault(arm.overrides_of(c.name), []).append((c, s))
+        for own, mine in groups.items():
+            algos = list(dict.fromkeys(c.algo for c, _ in mine))
+            tasks = list(dict.fromkeys(c.task for c, _ in mine))
+            seeds = sorted({s for _, s in mine})
+            if len(mine) == len(algos) * len(tasks) * len(seeds):
+                jobs.append((arm.label, algos, tasks, seeds, penalty, own))
+                continue
+            for a, t in dict.fromkeys((c.algo, c.task) for c, _ in mine):
+                found = sorted(s for c, s in mine if (c.algo, c.task) == (a, t))
+                jobs.append((arm.label, [a], [t], found, penalty, own))
+    store = Path(ctx.runs_dir).resolve()
+    return [
+        (label, c)
+        for label, algos, tasks, seeds, penalty, own in merged(jobs)
+        for c in training_commands(
+            ctx.profile,
+            store,
+            launcher,
+            n_jobs,
+            algos=algos,
+            tasks=tasks,
+            seeds=seeds,
+            penalty=penalty,
+            overrides=own,
         )
-        own = tuple(arm.overrides)
-        penalty = None if _sets(list(own), "penalty") else ctx.profile.penalty
-        for algos_, tasks_, seeds_ in parts:
-            for algo in algos_:
-                extra = arm.only.get(algo_name(algo), ())
-                if extra:  # overrides of single algorithms: a multirun of their own
-                    algos_ = [a for a in algos_ if a != algo]
-                    out += [
-                        (f"{arm.label} {algo}", c)
-                        for c in training_commands(
-                            ctx.profile,
-                            Path(ctx.runs_dir).resolve(),
-                            launcher,
-                            n_jobs,
-                            algos=[algo],
-                            tasks=tasks_,
-                            seeds=seeds_,
-                            penalty=penalty,
-                            overrides=own + tuple(extra),
-                        )
-                    ]
-            if algos_:
-                out += [
-                    (arm.label, c)
-                    for c in training_commands(
-                        ctx.profile,
-                        Path(ctx.runs_dir).resolve(),
-                        launcher,
-                        n_jobs,
-                        algos=algos_,
-                        tasks=tasks_,
-                        seeds=seeds_,
-                        penalty=penalty,
-                        overrides=own,
-                    )
-                ]
+    ]
+
+
+def merged(jobs: list[Job]) -> list[Job]:
+    """``jobs`` with those that differ in one plain override value only made one sweep."""
+    out: list[Job] = []
+    for job in jobs:
+        for k, other in enumerate(out):
+            a, b = other[5], job[5]
+            diff = [i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y]
+            if other[1:5] != job[1:5] or len(a) != len(b) or len(diff) != 1:
+                continue
+            (key, old), (key2, new) = (o.split("=", 1) for o in (a[diff[0]], b[diff[0]]))
+            if key == key2 and not any(ch in old + new for ch in "[]()'\" {}$") and "," not in new:
+                sweep = (*a[: diff[0]], f"{key}={old},{new}", *a[diff[0] + 1 :])
+                out[k] = (f"{other[0]}, {job[0]}", *other[1:5], sweep)
+                break
+        else:
+            out.append(job)
     return out
 
 

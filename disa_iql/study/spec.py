@@ -1,23 +1,15 @@
-"""What a study is: arms x tasks x algorithms x seeds, typed metrics, contrasts read with one
-verdict wording, and hooks for what is special (a step before training, the report's body).
-
-A study is a subclass of :class:`Study` registered with
-:func:`~disa_iql.study.registry.register_study`; its options are a dataclass
-(:class:`StudyOptions`), the Hydra config ``study/<name>``. ``docs/studies.md`` shows one.
-"""
+"""What a study is made of: arms x tasks x algorithms x seeds, its options, typed metrics, and
+contrasts read with one verdict wording (the spec itself: :class:`disa_iql.study.base.Study`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any
 
 from omegaconf import MISSING
 
 from disa_iql.study.stats import Estimate
-
-if TYPE_CHECKING:
-    from disa_iql.study.results import Results
 
 
 @dataclass(frozen=True)
@@ -131,31 +123,3 @@ class Contrast:
     def diff_of_diffs(cls, label: str, a: Side, b: Side, c: Side, d: Side) -> Contrast:
         """``(a - b) - (c - d)``."""
         return cls(label, ((a, 1.0), (b, -1.0), (c, -1.0), (d, 1.0)))
-
-
-class Study:
-    """A study's spec: override what differs. The default report gives, per task, every
-    cell's :attr:`metrics` (mean, 95% CI), the :meth:`contrasts` with their verdicts, and a
-    bar chart of the first metric."""
-
-    name: ClassVar[str]
-    title: ClassVar[str]
-    Options: ClassVar[type] = StudyOptions
-    metrics: ClassVar[tuple[Metric, ...]] = (SUCCESS, UNSEEN, RETURN, STEPS)
-
-    def arms(self, ctx: Context) -> list[Arm]:
-        """The study's arms (default: the profile's settings alone)."""
-        return [Arm("defaults")]
-
-    def prepare(self, ctx: Context) -> None:
-        """What runs before training (e.g. a calibration); also called with ``report_only``."""
-
-    def contrasts(self, ctx: Context) -> list[Contrast]:
-        """The contrasts the default report reads (default: none)."""
-        return []
-
-    def report(self, r: Results) -> list[str]:
-        """The report's body (Markdown lines) below the header."""
-        from disa_iql.study.render import default_report
-
-        return default_report(self, r)
