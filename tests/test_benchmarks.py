@@ -12,9 +12,6 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
 from bench_grid import schedule  # noqa: E402
-from train_helpers import compose_train  # noqa: E402
-
-from disa_iql.train.app import run  # noqa: E402
 
 
 def test_schedule_runs_longest_first_on_the_free_worker():
@@ -44,26 +41,3 @@ def test_bench_stacked_training_prints_every_row():
     rows = [line for line in out.splitlines() if line.startswith("| IQL |")]
     assert len(rows) == 4 and "| IQL | fp32 | 2 x 1 (one per run) |" in out
     assert "| IQL | fp32 | 2 stacked |" in out and rows[0].endswith("| 1.00x |")
-
-
-@pytest.mark.slow  # a benchmark script end to end (trains runs)
-def test_compare_precision_reports_bf16_runs_beside_fp32_runs(tiny_dataset, tmp_path):
-    for precision in ("fp32", "bf16"):
-        for seed in (0, 1):
-            cfg = compose_train(tiny_dataset, f"seed={seed}", f"experiment.precision={precision}",
-                                algo="bc")  # fmt: skip
-            run(cfg, tmp_path / precision / "in_dist" / f"bc_seed{seed}")
-    out = tmp_path / "results" / "PRECISION.md"
-    out.parent.mkdir()
-    (out.parent / "PRECISION_NOTES.md").write_text("hand-written remark")
-    args = ["--fp32", tmp_path / "fp32", "--bf16", tmp_path / "bf16", "--seeds", "0,1",
-            "--out", out]  # fmt: skip
-    subprocess.run([sys.executable, str(BENCH / "compare_precision.py"), *map(str, args)],
-                   capture_output=True, text=True, check=True, timeout=300)  # fmt: skip
-    text = out.read_text()
-    row = next(line for line in text.splitlines() if line.startswith("| in_dist | BC | success |"))
-    assert row.count("[") == 3 and "| 2 / 2 |" in row
-    assert "ood IQL: not compared (fp32 0, bf16 0 of 2 finished runs)" in text
-    assert "compared metrics the CI" in text or "bf16 changes the result" in text
-    assert "2 runs fp32 kernels" in text or "2 runs native" in text
-    assert text.rstrip().endswith("hand-written remark")

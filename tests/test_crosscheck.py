@@ -1,11 +1,12 @@
 """The d3rlpy cross-check without d3rlpy: the worker's numpy preprocessing (hand-computed
-values, d3rlpy's episode / transition semantics emulated) and the driver's tables."""
+values, d3rlpy's episode / transition semantics emulated), the study's runs found by their
+settings, its tables and the exported-policy adapter."""
 
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
-from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARKS = ROOT / "benchmarks"
 
 
 def _load(name: str):
@@ -27,7 +29,6 @@ def _load(name: str):
 
 
 worker = _load("d3rlpy_worker")
-driver = _load("crosscheck_d3rlpy")
 
 
 # ----------------------------------------------------------------------------- worker
@@ -220,144 +221,94 @@ def test_worker_matches_the_library_preprocessing(tiny_dataset, reward, observat
     np.testing.assert_allclose(expected, out["observation"].numpy(), atol=1e-5)
 
 
-# ----------------------------------------------------------------------------- driver
+# ----------------------------------------------------------------------------- the study
 
 
-def _rec(source, task, algo, seed, success, right=None, left=None):
-    metrics = {
-        "success_rate": success,
-        "average_return": 10.0 * success,
-        "average_steps": 100.0 - success,
-    }
-    if right is not None:
-        metrics |= {"right_success_rate": right, "left_success_rate": left}
-    return driver.record(source, driver.RunKey(task, algo, seed), metrics, 20000, 400.0)
+def _context(**options):
+    from hydra import compose, initialize_config_dir
+
+    import disa_iql.reproduce.config  # noqa: F401  (the reproduce and profile schemas)
+    from disa_iql.study.registry import load_builtin
+    from disa_iql.study.runner import CONFIG_DIR
+    from disa_iql.study.spec import Context
+
+    load_builtin()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        overrides = [f"study.{k}={v}" for k, v in options.items()]
+        cfg = compose("reproduce", overrides=["study=crosscheck", *overrides])
+    o = cfg.study
+    return Context(o, cfg.profile, list(o.tasks or cfg.profile.tasks), list(o.algos),
+                   list(o.seeds), "runs", ["runs"])  # fmt: skip
 
 
-def _records():
-    recs = []
-    for seed, (a, b) in enumerate([(0.9, 0.8), (0.7, 0.8), (0.8, 0.8)]):
-        recs.append(_rec("ours", "in_dist", "bc", seed, a))
-        recs.append(_rec("d3rlpy", "in_dist", "bc", seed, b))
-        recs.append(_rec("ours", "ood", "iql", seed, a - 0.1, a - 0.3, a + 0.1))
-        recs.append(_rec("d3rlpy", "ood", "iql", seed, b, b - 0.2, b + 0.1))
-    recs.append(_rec("d3rlpy", "ood", "cql", 0, 0.5, 0.2, 0.8))
-    return recs
+def test_d3rlpy_runs_are_found_by_their_settings_and_ours_are_the_tables_runs():
+    from disa_iql.study.runner import RUNNERS, grid, subdirs
+    from disa_iql.study.specs.crosscheck import Crosscheck
+
+    ctx = _context()
+    cells = grid(Crosscheck().arms(ctx), ctx)
+    where = subdirs(ctx, cells)
+    store = ROOT / "results" / "runs"
+    for cell in cells:  # every committed run of the report: d3rlpy's and ours
+        marker = "result.json" if cell.arm.runner == "d3rlpy" else "results.json"
+        assert all((store / f"{where[cell]}_seed{s}" / marker).exists() for s in ctx.seeds)
+        if cell.arm.runner == "d3rlpy":
+            result = json.loads((store / f"{where[cell]}_seed0" / "result.json").read_text())
+            assert RUNNERS["d3rlpy"].record_subdir(result) == where[cell]
+    std = _context(observation="standardize")
+    other = subdirs(std, grid(Crosscheck().arms(std), std))
+    assert not set(other.values()) & set(where.values())  # other settings: other runs
 
 
-def test_summary_and_verdicts():
-    summary = driver.summarize(_records(), samples=2000)
-    cells = {(e["task"], e["algo"]): e for e in summary}
-    assert list(cells) == [("in_dist", "bc"), ("ood", "iql"), ("ood", "cql")]
-    bc = cells["in_dist", "bc"]
-    assert bc["ours"]["success_rate"]["mean"] == pytest.approx(0.8)
-    assert bc["ours"]["seeds"] == [0, 1, 2]
-    low, high = bc["ours"]["success_rate"]["low"], bc["ours"]["success_rate"]["high"]
-    assert 0.7 - 1e-9 <= low < 0.8 < high <= 0.9 + 1e-9
-    assert bc["d3rlpy"]["success_rate"]["low"] == pytest.approx(0.8)  # no spread, no width
-    assert bc["ours_ge_d3rlpy"] == "yes"  # 0.8 >= 0.8 (ties count as yes)
-    iql = cells["ood", "iql"]
-    assert iql["difference"]["mean"] == pytest.approx(-0.1)
-    assert iql["difference"]["low"] == pytest.approx(-0.2) and iql["difference"]["high"] <= 0
-    assert iql["unseen_difference"]["mean"] == pytest.approx(-0.1)  # 0.4 .. 0.6 vs 0.6
-    assert iql["ours_ge_d3rlpy"] == ("tie" if iql["difference"]["high"] >= 0 else "no")
-    below = {"mean": -0.1, "low": -0.2, "high": -0.01}
-    assert driver.verdict({"difference": below}) == "no"
-    assert driver.verdict({"difference": {**below, "high": 0.05}}) == "tie"
-    assert cells["ood", "cql"]["ours"] is None and cells["ood", "cql"]["ours_ge_d3rlpy"] == "n/a"
-    assert bc["d3rlpy"]["steps_per_second"]["mean"] == pytest.approx(50.0)
+def _cell(arm, task, algo, success, unseen=None, rate=50.0):
+    from disa_iql.study.records import CellRuns, Run
+
+    runs = []
+    for seed, s in enumerate(success):
+        metrics = {"success_rate": s, "average_return": 10.0 * s, "average_steps": 100.0 - s}
+        if unseen is not None:
+            metrics |= {"unseen_success_rate": unseen[seed], "seen_success_rate": 1.0}
+        runs.append(Run(seed, Path(arm, task, algo, str(seed)), metrics, [], 400.0,
+                        {"d3rlpy_version": "2.8.1"}, steps=int(rate * 400)))  # fmt: skip
+    return CellRuns(arm, task, algo, runs)
 
 
-def test_markdown_tables():
-    text = driver.markdown_tables(driver.summarize(_records(), samples=2000))
-    lines = text.splitlines()
-    success_rows = [ln for ln in lines if ln.startswith("| in_dist | bc | 3 / 3 |")]
-    assert len(success_rows) == 1
-    cols = [c.strip() for c in success_rows[0].strip("|").split("|")]
-    assert cols[3].startswith("80.0% [") and cols[4] == "80.0% [80.0, 80.0]"
-    assert cols[5:9] == ["-"] * 4 and cols[11] == "yes"  # in_dist: no halves
-    assert cols[9].startswith("+0.0 [") and cols[10] == "-"  # ours - d3rlpy, points
-    ood = [
-        c.strip()
-        for c in next(ln for ln in lines if ln.startswith("| ood | iql |")).strip("|").split("|")
+def test_report_tables_and_verdicts(tmp_path):
+    from disa_iql.study.results import Results
+    from disa_iql.study.specs.crosscheck import Crosscheck
+
+    found = [
+        _cell("ours", "in_dist", "bc", [0.9, 0.7, 0.8]),
+        _cell("d3rlpy", "in_dist", "bc", [0.8, 0.8, 0.8]),
+        _cell("ours", "ood", "iql", [0.6, 0.7, 0.8], [0.4, 0.5, 0.6]),
+        _cell("d3rlpy", "ood", "iql", [0.9, 0.9, 0.9], [0.7, 0.7, 0.7], rate=25.0),
     ]
-    assert ood[3].startswith("70.0%") and ood[5].startswith("50.0%")  # ours, unseen half
-    assert ood[6] == "60.0% [60.0, 60.0]" and ood[8] == "90.0% [90.0, 90.0]"
-    assert ood[9].startswith("-10.0 [-20.0, ") and ood[11] in ("tie", "no")
-    cql = [
-        c.strip()
-        for c in next(ln for ln in lines if ln.startswith("| ood | cql |")).strip("|").split("|")
-    ]
-    assert cql[2] == "- / 1" and cql[3] == "-" and cql[9] == "-" and cql[11] == "n/a"
-    speed = next(ln for ln in lines if ln.startswith("| in_dist | bc | 8.00 |"))
-    assert speed.endswith("| 50.0 | 50.0 |")
-    assert driver.fmt_rate(None) == "-" and driver.fmt_num(None) == "-"
-
-
-def _args(**overrides):
-    args = {
-        "observation": "standardize",
-        "reward": "scale",
-        "time_limit": "truncation",
-        "steps": 20000,
-        "lr": 3e-4,
-        "batch_size": 256,
-        "cql_actions": 10,
-        "data_dir": Path("/data/default"),
-    }
-    return Namespace(**(args | overrides))
-
-
-def test_ours_config_mismatch_is_refused(tmp_path):
-    good = {
-        "preprocess": {"observation": "standardize", "reward": "scale", "time_limit": "truncation"},
-        "experiment": {"steps": 20000, "batch_size": 256},
-        "algo": {"name": "iql", "lr_actor": 3e-4},
-    }
-    driver.check_ours_config(good, _args(), tmp_path)
-    with pytest.raises(driver.CrosscheckError, match="preprocess"):
-        driver.check_ours_config(good, _args(reward="minmax"), tmp_path)
-    with pytest.raises(driver.CrosscheckError, match="no 'preprocess' section"):
-        driver.check_ours_config(
-            {k: v for k, v in good.items() if k != "preprocess"}, _args(), tmp_path
-        )
-    with pytest.raises(driver.CrosscheckError, match="experiment.steps"):
-        driver.check_ours_config(good, _args(steps=300), tmp_path)
-
-
-def test_ours_commands_and_run_order():
-    args = _args(tasks=["ood", "in_dist"], algos=["bc", "iql"], seeds=[0, 1], cql_seeds=[0])
-    keys = driver.run_keys(args)
-    assert [(k.task, k.algo, k.seed) for k in keys[:3]] == [
-        ("ood", "bc", 0),
-        ("ood", "bc", 1),
-        ("ood", "iql", 0),
-    ]
-    assert [k.algo for k in keys[-2:]] == ["cql", "cql"] and len(keys) == 10
-    main, cql = driver.ours_commands(args, Path("/sweep/laptop"), keys)
-    assert main[1:6] == ["-m", "disa_iql.train", "-m", "algo=bc,iql", "task=ood,in_dist"]
-    assert "seed=0,1" in main and "hydra.sweep.dir=/sweep/laptop" in main
-    for item in (
-        "preprocess.observation=standardize",
-        "preprocess.reward=scale",
-        "preprocess.time_limit=truncation",
-        "experiment=laptop",
-        "logger=csv",
-        "hydra.launcher.n_jobs=1",
-    ):
-        assert item in main
-    assert not any(c.startswith("experiment.steps") for c in main)  # the laptop default
-    assert "algo=cql_fast" in cql and "seed=0" in cql
-    (short,) = driver.ours_commands(_args(steps=300), Path("/s"), keys[:1])
-    assert "experiment.steps=300" in short
+    ctx = _context()
+    r = Results(ctx, {(c.arm, c.task, c.algo): c for c in found}, 2000, tmp_path)
+    lines = Crosscheck().report(r)
+    bc = [c.strip() for c in next(ln for ln in lines if ln.startswith("| in_dist | bc | 3 / 3 |"))
+          .strip("|").split("|")]  # fmt: skip
+    assert bc[3].startswith("80.0 [") and bc[4] == "80.0 [80.0, 80.0]"
+    assert bc[5:9] == ["-"] * 4 and bc[10] == "-"  # in_dist: no halves
+    assert bc[9].startswith("+0.0 [") and bc[11] == "CI includes 0: not resolved"
+    iql = [c.strip() for c in next(ln for ln in lines if ln.startswith("| ood | iql |"))
+           .strip("|").split("|")]  # fmt: skip
+    assert iql[3].startswith("70.0 [") and iql[5].startswith("50.0 [")  # ours, unseen half
+    assert iql[6] == "70.0 [70.0, 70.0]" and iql[8] == "100.0 [100.0, 100.0]"
+    assert iql[9].startswith("-20.0 [-30.0, ") and iql[11] == "CI excludes 0"
+    assert "| in_dist | bc | 8.00 | 8.00 | 99.2 | 99.2 | 50.0 | 50.0 |" in lines
+    assert any(ln.startswith("| ood | iql |") and ln.endswith("| 50.0 | 25.0 |") for ln in lines)
+    assert "- d3rlpy 2.8.1; preprocessing (both): observation `raw`" in "\n".join(lines)
 
 
 def test_torchscript_policy_writes_env_actions(tmp_path):
+    from disa_iql.study.specs.crosscheck import TorchScriptPolicy
+
     net = torch.nn.Sequential(torch.nn.Linear(11, 5), torch.nn.Tanh())
     path = tmp_path / "policy.pt"
     torch.jit.trace(net, torch.zeros(1, 11)).save(str(path))
     low, high = [0.0, 0.0, 0.0, 0.0, -1.0], [1.0, 1.0, 1.0, 1.0, 1.0]
-    policy = driver.TorchScriptPolicy(path, low, high)
+    policy = TorchScriptPolicy(path, low, high)
     obs = torch.randn(7, 11)
     td = policy(TensorDict({"observation": obs}, batch_size=[7]))
     with torch.no_grad():

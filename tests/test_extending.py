@@ -84,7 +84,8 @@ def test_user_algorithm_and_task_train_from_the_command_line(plugin_env, tiny_da
     td3 = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "results.json").read_text())
     assert td3["algo"] == "td3_bc" and td3["penalty"] is None and td3["steps"] == 40
     assert "loss_actor" in td3["final_losses"] and "loss_qvalue" in td3["final_losses"]
-    assert "left_success_rate" not in td3["metrics"]  # the task's own evaluation settings
+    # the task's own evaluation settings: right-half goals, all inside the (full) data region
+    assert "seen_success_rate" in td3["metrics"] and "unseen_success_rate" not in td3["metrics"]
     config = json.loads((sweep / "ood_unseen" / "td3_bc_seed0" / "config.json").read_text())
     assert config["task"]["eval_goal_region"] == "right" and config["algo"]["alpha"] == 2.5
 
@@ -124,14 +125,15 @@ def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_p
             f"profile.results_dir={tmp_path / 'results'}", "n_jobs=2"]  # fmt: skip
     output = _run(args, plugin_env, tmp_path)
     assert "algo=bc,td3_bc" in output and "algo=disa_iql penalty=inverse_count" in output
-    for stem in ("table1_in_dist", "table2_ood"):
-        table = (tmp_path / "results" / f"{stem}.md").read_text()
+    report = (tmp_path / "results" / "tables" / "REPORT.md").read_text()
+    for title in ("Table I:", "Table II:"):
+        table = report.split(f"\n## {title}", 1)[1].split("\n## ", 1)[0]
         header = next(ln for ln in table.splitlines() if ln.startswith("| "))
         assert [c.strip() for c in header.split("|")[2:-1]] == ["BC", "DiSA-IQL", "TD3+BC"]
         assert "missing" not in table
-    runs = tmp_path / "runs" / "smoke" / "ood"
-    assert (runs / "td3_bc_seed0" / "results.json").exists()
-    assert (runs / "disa_iql_inverse_count_seed0" / "results.json").exists()
+    runs = tmp_path / "runs" / "ood"
+    assert len(list(runs.glob("td3_bc-*_seed0/results.json"))) == 1
+    assert len(list(runs.glob("disa_iql_inverse_count-*_seed0/results.json"))) == 1
 
 
 def test_plugins_come_from_the_variable_and_from_entry_points(tmp_path, monkeypatch):

@@ -109,7 +109,7 @@ Path(sys.argv[1], "checkpointed").write_text(str(caught[0]))
 sys.exit(128 + caught[0])
 """
 #: the reproduction's step: ``run_command`` of the training child
-PARENT = "import sys; from disa_iql.reproduce.grid import run_command; run_command(sys.argv[1:])"
+PARENT = "import sys; from disa_iql.study.launch import run_command; run_command(sys.argv[1:])"
 
 
 def _alive(pid: int) -> bool:
@@ -177,7 +177,7 @@ def test_the_child_of_a_killed_reproduction_stops_on_its_own(tmp_path):
 
 
 def test_a_surviving_training_group_is_named_before_training_again(tmp_path):
-    from disa_iql.reproduce.children import GROUP_FILE, SurvivorError, run_child
+    from disa_iql.study.children import GROUP_FILE, SurvivorError, run_child
 
     survivor = subprocess.Popen(["sleep", "60"], start_new_session=True)
     sweep = tmp_path / "sweep"
@@ -307,10 +307,8 @@ def test_a_read_only_out_of_behavior_compare_is_one_line(tmp_path, read_only_dir
 
 
 def _finished_run(sweep: Path, results: str) -> Path:
-    """A run directory of the cell in_dist / BC, seed 0, with ``results`` as its results.json."""
-    from disa_iql.reproduce.collect import Cell
-
-    run = Cell("in_dist", "bc", "count").run_dir(sweep, 0)
+    """A run directory of BC on in_dist, seed 0, with ``results`` as its results.json."""
+    run = sweep / "in_dist" / "bc-0123456789ab_seed0"
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"algo": {"name": "bc"}}))
     (run / "results.json").write_text(results)
@@ -324,10 +322,10 @@ def _finished_run(sweep: Path, results: str) -> Path:
 )  # fmt: skip
 def test_a_report_over_a_damaged_results_json_names_the_file_and_run(tmp_path, results, problem):
     from disa_iql.errors import UserError
-    from disa_iql.reproduce.collect import Cell, collect
+    from disa_iql.study.records import read_run
 
     run = _finished_run(tmp_path, results)
     with pytest.raises(UserError, match=problem) as error:  # one line: error: ...
-        collect(tmp_path, [Cell("in_dist", "bc", "count")], [0])
+        read_run(run, 0)
     assert str(error.value).startswith(f"{run / 'results.json'}: ")
     assert f"run {run.name}" in str(error.value) and f"delete {run} to train" in str(error.value)

@@ -21,19 +21,22 @@ from train_helpers import compose_train
 from disa_iql.data import Preprocess, open_dataset
 from disa_iql.losses import DiSAIQLLoss, FusedIQLLoss
 from disa_iql.penalties import CountPenalty, PenaltyInputs
-from disa_iql.reproduce import attribution
-from disa_iql.reproduce.attribution import (
+from disa_iql.study.launch import algo_name
+from disa_iql.study.records import CellRuns, Run
+from disa_iql.study.results import Results
+from disa_iql.study.specs.attribution import (
     CQL_SWITCHES,
+    SWITCH_NAMES,
     SWITCHES,
     Row,
-    row_jobs,
+    reading,
     study_rows,
     switches_of,
+    task_tables,
 )
-from disa_iql.reproduce.collect import Cell, CellRuns, Run
-from disa_iql.reproduce.grid import algo_name
 from disa_iql.train.app import CONFIG_DIR, run
 from disa_iql.train.runkey import flatten as _flatten
+from disa_iql.train.runkey import resolved, run_subdir
 
 
 def _config(algo: str, *overrides: str) -> dict:
@@ -75,7 +78,8 @@ def test_each_switch_changes_exactly_what_it_names(switch, algo):
         base = _config(algo, f"protocol={protocol}")
         if not _applies(switch, algo):  # the row's runs of this algorithm are the protocol's
             assert row.overrides(algo) == (f"protocol={protocol}",)
-            assert row.sweep_dir(Path("s"), algo) == Row(protocol).sweep_dir(Path("s"), algo)
+            arms = row.arm(["iql", "disa_iql"]), Row(protocol).arm(["iql", "disa_iql"])
+            assert arms[0].overrides_of(algo) == arms[1].overrides_of(algo)
             continue
         assert row.overrides(algo) == (f"protocol={protocol}", *flipped)
         assert _diff(base, _config(algo, *row.overrides(algo))) == _keys(flipped)
@@ -203,49 +207,56 @@ def test_alpha_schedule_switch_sets_the_horizon_not_the_run_length():
     assert cfg["algo"]["alpha_horizon"] == 1_000_000 and cfg["algo"]["total_steps"] == 500
 
 
-def test_study_rows_and_jobs():
-    rows = study_rows(list(attribution.SWITCH_NAMES), reverse=True)
+def test_study_rows_and_their_runs():
+    rows = study_rows(list(SWITCH_NAMES), reverse=True)
     assert [r.label for r in rows[:3]] == ["authors", "standard", "authors, penalty standard"]
     assert rows[-1].label == "standard, time_limit authors" and len(rows) == 2 + 2 * 6
-    jobs = row_jobs(rows, ["iql", "disa_iql"])
-    iql = [str(w) for a, w, _ in jobs if a == "iql"]
-    assert sorted(iql) == sorted(["attribution/authors", ".",
-                                  "attribution/authors__reward-standard",
-                                  "attribution/authors__time_limit-standard",
-                                  "attribution/standard__reward-authors",
-                                  "attribution/standard__time_limit-authors"])  # fmt: skip
-    assert sum(a == "disa_iql" for a, _, _ in jobs) == len(rows)
+    arms = [r.arm(["iql", "disa_iql"]) for r in rows]
+    iql = {a.overrides_of("iql") for a in arms}
+    assert iql == {("protocol=authors",), ("protocol=standard",),
+                   ("protocol=authors", "preprocess.reward=scale"),
+                   ("protocol=authors", "preprocess.time_limit=truncation"),
+                   ("protocol=standard", "preprocess.reward=authors"),
+                   ("protocol=standard", "preprocess.time_limit=terminal")}  # fmt: skip
+    # one run per config: `authors` with the reward standard has the time limit of `standard`
+    # with the time limit authors', and the reverse (4 configs, trained once each)
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        dirs = {run_subdir(resolved(compose("train", overrides=["algo=iql", "task=ood", *o])))
+                for o in iql}  # fmt: skip
+    assert len(dirs) == 4
+    assert len({a.overrides_of("disa_iql") for a in arms}) == len(rows)
     with pytest.raises(ValueError, match="unknown \\['rewards'\\]"):
         study_rows(["rewards"], reverse=False)
 
 
-def _runs(algo: str, success: list[float], where: str = ".") -> CellRuns:
+def _runs(row: Row, algo: str, success: list[float]) -> CellRuns:
+    """Runs where the study finds them: those of the row's config (IQL's may be shared)."""
+
     def metrics(s: float) -> dict[str, float]:
-        return {"success_rate": s, "right_success_rate": s - 0.02, "average_return": 40 * s,
+        return {"success_rate": s, "unseen_success_rate": s - 0.02, "average_return": 40 * s,
                 "average_steps": 150 - 100 * s}  # fmt: skip
 
-    runs = [Run(seed, Path(where) / f"{algo}_seed{seed}", metrics(s), [], 0.0, {})
+    where = Path(algo, *row.overrides(algo))
+    runs = [Run(seed, where / f"seed{seed}", metrics(s), [], 0.0, {})
             for seed, s in enumerate(success)]  # fmt: skip
-    return CellRuns(Cell("ood", algo, "count"), runs)
+    return CellRuns(row.label, "ood", algo, runs)
 
 
-def test_reading_names_the_switch_that_carries_the_gain():
+def test_reading_names_the_switch_that_carries_the_gain(tmp_path):
     algos = ["iql", "disa_iql"]
     temperature = next(s for s in SWITCHES if s.name == "actor_temperature")
     reward = next(s for s in SWITCHES if s.name == "reward")
-
-    def row(row, iql, disa):  # runs live where the study puts them (IQL's may be shared)
-        values = {"iql": iql, "disa_iql": disa}
-        runs = {a: _runs(a, v, str(row.sweep_dir(Path(), a))) for a, v in values.items()}
-        return attribution.RowRuns(row, {("ood", a): r for a, r in runs.items()})
-
-    found = [
-        row(Row("authors"), [0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),
-        row(Row("standard"), [0.95, 0.96, 0.97], [0.95, 0.96, 0.97]),
-        row(Row("authors", temperature), [0.90, 0.91, 0.92], [0.90, 0.91, 0.92]),
-        row(Row("authors", reward), [0.80, 0.85, 0.90], [0.87, 0.92, 0.97]),
-    ]
-    text = "\n".join(attribution.reading(found, "ood", algos, 2000))
+    rows = [Row("authors"), Row("standard"), Row("authors", temperature), Row("authors", reward)]
+    values = [([0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),  # (IQL, DiSA-IQL) of each row
+              ([0.95, 0.96, 0.97], [0.95, 0.96, 0.97]),
+              ([0.90, 0.91, 0.92], [0.90, 0.91, 0.92]),
+              ([0.80, 0.85, 0.90], [0.87, 0.92, 0.97])]  # fmt: skip
+    cells = {}
+    for row, (iql, disa) in zip(rows, values, strict=True):
+        for algo, v in (("iql", iql), ("disa_iql", disa)):
+            cells[(row.label, "ood", algo)] = _runs(row, algo, v)
+    r = Results(None, cells, 2000, tmp_path)
+    text = "\n".join(reading(r, "ood", rows, algos))
     assert "`authors`: DiSA-IQL - IQL success +7.0 [+5.7, +8.3] (CI excludes 0)" in text
     assert "`authors, actor_temperature standard`: the gain changes by -7.0" in text
     assert re.search(r"`authors, reward standard`: the gain changes by \+0\.0 .*not resolved", text)
@@ -254,27 +265,27 @@ def test_reading_names_the_switch_that_carries_the_gain():
         in text
     )
     assert "IQL all goals: ours 91.0 [90.0, 92.0], the fork 95.1" in text and "outside" in text
-    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    tables = "\n".join(task_tables(r, "ood", rows, algos))
     assert "| authors | 91.0 [90.0, 92.0] | 98.0 [97.0, 99.0] | +7.0 [+5.7, +8.3] |" in tables
-    found[1].by[("ood", "disa_iql")].missing = [3, 4]  # a partial cell says so
-    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    cells[("standard", "ood", "disa_iql")].missing = [3, 4]  # a partial cell says so
+    tables = "\n".join(task_tables(r, "ood", rows, algos))
     assert "| standard | 96.0 [95.0, 97.0] | 96.0 [95.0, 97.0] (3 of 5 seeds) |" in tables
-    found[0] = row(Row("authors"), [0.90, 0.91, 0.92], [0.97])  # one seed on a side: no CI
-    found[0].by[("ood", "disa_iql")].missing = [1, 2]
-    tables = "\n".join(attribution.task_tables(found, "ood", algos, 2000))
+    cells[("authors", "ood", "disa_iql")] = _runs(rows[0], "disa_iql", [0.97])
+    cells[("authors", "ood", "disa_iql")].missing = [1, 2]  # one seed on a side: no CI
+    tables = "\n".join(task_tables(r, "ood", rows, algos))
     assert "| 97.0 (1 of 3 seeds) | +6.0, one seed on a side: no CI |" in tables
-    text = "\n".join(attribution.reading(found, "ood", algos, 2000))
-    assert "success +6.0, one seed on a side: no CI (not resolved)" in text
+    text = "\n".join(reading(r, "ood", rows, algos))
+    assert "success +6.0, one seed on a side: no CI;" in text
     assert "Gain, all goals" not in text  # no CI to hold the fork's gain against
     assert "`authors, actor_temperature standard`: the gain changes by -6.0 points, one" in text
 
 
 @pytest.mark.slow  # the study end to end; its rows, jobs and reading are checked above
 def test_smoke_attribution_end_to_end(tmp_path):
-    study = ("what=attribution", "profile.attribution_switches=[q_function,reward]",
-             "profile.attribution_seeds=[0]")  # fmt: skip
+    study = ("study=attribution", "study.switches=[q_function,reward]", "study.seeds=[0]")
     output = _reproduce(tmp_path, *study)
-    report = (tmp_path / "results" / "ATTRIBUTION.md").read_text()
+    results = tmp_path / "results" / "attribution"
+    report = (results / "REPORT.md").read_text()
     assert "missing" not in report
     for label in (
         "authors",
@@ -284,10 +295,10 @@ def test_smoke_attribution_end_to_end(tmp_path):
     ):
         assert f"| {label} |" in report and f"| {label} |" in output
     assert "protocol=authors algo.q_estimate=min_target algo.qvalue_fit=per_member" in output
-    png = tmp_path / "results" / "figures" / "attribution_ood.png"
+    png = results / "figures" / "attribution_ood.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    csv_rows = (tmp_path / "results" / "attribution_runs.csv").read_text().splitlines()
-    assert len(csv_rows) == 1 + 4 * 2  # 4 rows x 2 algorithms x 1 seed
+    runs = (results / "runs.jsonl").read_text().splitlines()
+    assert len(runs) == 4 * 2  # 4 rows x 2 algorithms x 1 seed
     runs = sorted(p.parent.name for p in (tmp_path / "runs").rglob("results.json"))
     assert len(runs) == 3 + 4  # IQL: authors, standard, reward; DiSA-IQL: every row
     again = _reproduce(tmp_path, *study, "report_only=true")
@@ -338,7 +349,8 @@ def test_extra_row_changes_the_penalised_algorithm_only():
     assert row.label == "authors + update_order=sequential" and row.is_variant
     assert row.overrides("disa_iql") == ("protocol=authors", "algo.update_order=sequential")
     assert row.overrides("iql") == ("protocol=authors",)
-    assert str(row.sweep_dir(Path(), "disa_iql")) == "attribution/authors__update_order-sequential"
-    assert row.sweep_dir(Path(), "iql") == Row("authors").sweep_dir(Path(), "iql")
+    arm = row.arm(["iql", "disa_iql"])
+    assert arm.overrides_of("disa_iql") == ("protocol=authors", "algo.update_order=sequential")
+    assert arm.overrides_of("iql") == Row("authors").arm(["iql", "disa_iql"]).overrides_of("iql")
     cfg = _config("disa_iql", *row.overrides("disa_iql"))
     assert cfg["algo"]["update_order"] == "sequential"

@@ -1,5 +1,5 @@
 # @package _global_
-# The authors' released code (docs/design.md section 8; disa_iql/reproduce/attribution.py
+# The authors' released code (docs/design.md section 8; disa_iql/study/specs/attribution.py
 # lists each switch and how to flip it alone), for every algorithm: their reward scaler,
 # d3rlpy's MinMaxRewardScaler(-1, 1), i.e. (r + 1) / 2, and time limits stored as terminals.
 # DiSA-IQL's own switches are in conf/protocol_algo/authors_disa_iql.yaml. Rows where the

@@ -11,6 +11,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+# first: it imports the plugins, and a plugin's study imports disa_iql.study, which must not
+# be half-imported then
+import disa_iql.train.config  # noqa: F401
 from disa_iql.errors import reported_errors
 from disa_iql.reproduce.config import ReproduceConfig  # noqa: F401 (registers the schemas)
 from disa_iql.study.engine import run_study

@@ -117,7 +117,9 @@ def read_run(path: Path, seed: int) -> Run | None:
         return None
     results: dict[str, Any] = read_json(results_file)
     config = upgrade_config(read_json(path / "config.json"))
-    metrics = seen_unseen(finite_metrics(results_file, results.get("metrics")), config["task"])
+    metrics = seen_unseen(
+        finite_metrics(results_file, results.get("metrics")), config.get("task", {})
+    )
     curve = [
         {k: v for k, v in r.items() if k == "step" or k.startswith("eval_")}
         for r in read_rows(path)

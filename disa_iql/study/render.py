@@ -134,7 +134,9 @@ def learner_setup(cells: Sequence[CellRuns]) -> str:
     preprocess: set[str] = set()
     for c in cells:
         for r in c.runs:
-            heads.setdefault(c.algo, set()).add(str(r.config.get("algo", {}).get("policy_head")))
+            if "algo" not in r.config:  # an external runner's run
+                continue
+            heads.setdefault(c.algo, set()).add(str(r.config["algo"].get("policy_head")))
             if p := r.config.get("preprocess"):
                 preprocess.add(
                     f"observations {p['observation']}, rewards {p['reward']}, "

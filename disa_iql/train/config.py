@@ -142,7 +142,7 @@ class TimeLimitMode(Enum):
 @dataclass
 class PreprocessConfig:
     """What the learner sees of the dataset (:mod:`disa_iql.data.preprocess`); defaults chosen
-    from the baseline ablation (``results/BASELINES.md``, ``docs/baselines.md``)."""
+    from the baseline ablation (``results/baselines/REPORT.md``, ``docs/baselines.md``)."""
 
     observation: ObservationMode = ObservationMode.raw
     reward: RewardMode = RewardMode.scale

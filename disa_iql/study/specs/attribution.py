@@ -273,7 +273,7 @@ def reading(r: Results, task: str, rows: list[Row], algos: list[str]) -> list[st
         cell = {(a, lbl): r.cell(lbl, task, a) for a in algos for lbl in (w.label, w.protocol)}
         if not w.is_variant:
             parts = [
-                f"{what} {signed(g)} ({verdict(g)})"
+                f"{what} {signed(g)}" + (f" ({verdict(g)})" if g.n >= 2 else "")
                 for what, m in (("success", PARTS[0][1]), ("unseen half", PARTS[1][1]))
                 if (g := r.diff(cell[pen, w.label], cell[ref, w.label], m)) is not None
             ]
@@ -293,8 +293,9 @@ def reading(r: Results, task: str, rows: list[Row], algos: list[str]) -> list[st
             continue
         own = r.diff(cell[pen, w.label], cell[pen, w.protocol], SUCCESS)
         out.append(
-            f"`{w.label}`: the gain changes by {signed(change, ' points')} "
-            f"({verdict(change)}); {algo_label(pen)} alone {signed(own)}."
+            f"`{w.label}`: the gain changes by {signed(change, ' points')}"
+            + (f" ({verdict(change)})" if change.n >= 2 else "")
+            + f"; {algo_label(pen)} alone {signed(own)}."
         )
         if resolved(change) and w.flipped and w.protocol == "authors" and change.mean < 0:
             carriers.append(w.flipped.name)
