@@ -83,8 +83,9 @@ def evaluate_policy(
     """Run ``policy`` once on each evaluation goal, all in one batched env.
 
     The goals are the first ``n_goals`` of the fixed set of ``goal_region`` and
-    ``radius_range`` (m). With ``per_sector`` the metrics are also reported for each 90 degree sector (``sector<k>_`` prefix,
-    :func:`envs.goals.goal_sector`; sector 1 is the ``quarter`` region). With ``seen``, a
+    ``radius_range`` (m). With ``per_sector`` the metrics are also reported for each 90 degree
+    sector (``sector<k>_`` prefix, :func:`envs.goals.goal_sector`; sector 1 is the ``quarter``
+    region). With ``seen``, a
     dataset's ``(goal_region, radius_range)``, also for the goals inside it (``seen_``) and
     outside it (``unseen_``), each where there is one.
 

@@ -92,11 +92,13 @@ def test_reading_states_reproduced_and_not_reproduced_pairs(tmp_path):
     assert "ours DiSA-IQL > CQL > BC > IQL; paper DiSA-IQL > BC > IQL > CQL (different" in text
     assert re.search(
         r"DiSA-IQL above IQL \(paper 100\.0 vs 93\.3 %\): reproduced \(99\.0 vs 60\.0 %, "
-        r"difference \+39\.0 \[\+\d+\.\d, \+\d+\.\d\]: CI excludes 0\)", text
+        r"difference \+39\.0 \[\+\d+\.\d, \+\d+\.\d\]: CI excludes 0\)",
+        text,
     )
     assert re.search(
         r"BC above CQL \(paper 99\.2 vs 65\.8 %\): \*\*not reproduced\*\* \(92\.0 vs 96\.0 %, "
-        r"difference -4\.0 \[-\d\.\d, -\d\.\d\]: CI excludes 0\)", text
+        r"difference -4\.0 \[-\d\.\d, -\d\.\d\]: CI excludes 0\)",
+        text,
     )
     assert "DiSA-IQL -1.0, BC -7.2, IQL -33.3, CQL +30.2" in text
 

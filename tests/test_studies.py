@@ -197,17 +197,24 @@ def test_precision_report_of_synthetic_runs(tmp_path):
             path = tmp_path / arm / task / str(k)
             path.mkdir(parents=True)
             (path / "results.json").write_text(json.dumps({"bf16_gemms": gemms} if gemms else {}))
-            runs.append(Run(k, path, {"success_rate": v}, [], 10.0,
-                            {"experiment": {"steps": 1000}}))  # fmt: skip
+            runs.append(
+                Run(k, path, {"success_rate": v}, [], 10.0, {"experiment": {"steps": 1000}})
+            )
         return CellRuns(arm, task, "bc", runs, [] if values else [0, 1])
 
-    cells = [cell("fp32", "in_dist", [0.90, 0.92]), cell("bf16", "in_dist", [0.91, 0.93], "native"),
-             cell("fp32", "ood", [0.8, 0.9]), cell("bf16", "ood", [])]  # fmt: skip
+    cells = [
+        cell("fp32", "in_dist", [0.90, 0.92]),
+        cell("bf16", "in_dist", [0.91, 0.93], "native"),
+        cell("fp32", "ood", [0.8, 0.9]),
+        cell("bf16", "ood", []),
+    ]
     r = Results(None, {(c.arm, c.task, c.algo): c for c in cells}, 2000, tmp_path)
     text = "\n".join(Precision().report(r))
     row = next(ln for ln in text.splitlines() if ln.startswith("| in_dist | BC | success |"))
-    assert row == ("| in_dist | BC | success | 91.0 [90.0, 92.0] | 92.0 [91.0, 93.0] "
-                   "| +1.0 [-1.0, +3.0] | 2 / 2 | 100 / 100 |")  # fmt: skip
+    assert row == (
+        "| in_dist | BC | success | 91.0 [90.0, 92.0] | 92.0 [91.0, 93.0] "
+        "| +1.0 [-1.0, +3.0] | 2 / 2 | 100 / 100 |"
+    )
     assert "| ood |" not in text  # no bf16 run: not in the table
     assert "In all 1 compared metrics the CI of bf16 - fp32 includes 0" in text
     assert "The bf16 runs' GEMMs: 2 runs native." in text
@@ -219,8 +226,10 @@ def test_a_dry_run_names_the_missing_runs_and_projects_their_wall_time(tmp_path)
     ctx = _context()
     done, todo = Cell(Arm("a"), "ood", "bc"), Cell(Arm("b"), "ood", "bc")
     runs = [Run(k, tmp_path / str(k), {}, [], 60.0, {}) for k in (0, 1)]
-    found = {("a", "ood", "bc"): CellRuns("a", "ood", "bc", runs),
-             ("b", "ood", "bc"): CellRuns("b", "ood", "bc", [], [0, 1])}  # fmt: skip
+    found = {
+        ("a", "ood", "bc"): CellRuns("a", "ood", "bc", runs),
+        ("b", "ood", "bc"): CellRuns("b", "ood", "bc", [], [0, 1]),
+    }
     text = dry_run(ctx, [done, todo], {done: "ood/bc-x", todo: "ood/bc-y"}, found, n_jobs=2)
     assert "b | ood | BC | ood/bc-y | 0 finished, missing seeds [0, 1]" in text
     # two missing runs at the median 60 s of BC's finished ones, two at a time: 1 min

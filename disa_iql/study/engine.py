@@ -82,7 +82,8 @@ def run_study(cfg: DictConfig, command: str, overrides: list[str]) -> Path | Non
     r = Results(ctx, found, cfg.bootstrap_samples, out)
     report = write_report(study.title, study.report(r), r, out, time.perf_counter() - t0)
     body = report.read_text().split("\n## ", 1)[-1].split("\n## Notes (hand-written")[0]
-    print("\n" + "\n".join(ln for ln in ("## " + body).splitlines() if ln.startswith(("#", "|"))))
+    summary = ("## " + body).splitlines()  # the summary: headings, tables, readings
+    print("\n" + "\n".join(ln for ln in summary if ln.startswith(("#", "|", "- ", "Reading"))))
     print(f"report: {report}")
     if lacking := [c for c in found.values() if c.missing]:
         raise StudyError(

@@ -45,11 +45,17 @@ def run_command(command: list[str]) -> None:
 def dataset_command(name: str, episodes: int, data_dir: Path, checkpoint: Path) -> list[str]:
     """The dataset CLI call writing ``data_dir/name`` with ``episodes`` behaviour episodes."""
     return [
-        sys.executable, "-m", "disa_iql.data", "generate", f"dataset={name}",
-        f"dataset.n_episodes={episodes}", f"out_dir={data_dir}",
-        "behavior_source=checkpoint", f"behavior.checkpoint={checkpoint}",
+        sys.executable,
+        "-m",
+        "disa_iql.data",
+        "generate",
+        f"dataset={name}",
+        f"dataset.n_episodes={episodes}",
+        f"out_dir={data_dir}",
+        "behavior_source=checkpoint",
+        f"behavior.checkpoint={checkpoint}",
         f"hydra.run.dir={data_dir}/.logs/{name}",
-    ]  # fmt: skip
+    ]
 
 
 def existing_dataset(path: Path, episodes: int, behavior_sha256: str | None) -> bool:
@@ -99,9 +105,17 @@ def ensure_datasets(profile: Any, checkpoint: Path, tasks: list[str]) -> None:
 
 
 def training_command(
-    profile: Any, store: Path, launcher: str, n_jobs: int, *, tasks: list[str],
-    algos: list[str], seeds: list[int], penalty: str | None, overrides: tuple[str, ...] = (),
-) -> list[str]:  # fmt: skip
+    profile: Any,
+    store: Path,
+    launcher: str,
+    n_jobs: int,
+    *,
+    tasks: list[str],
+    algos: list[str],
+    seeds: list[int],
+    penalty: str | None,
+    overrides: tuple[str, ...] = (),
+) -> list[str]:
     """One ``python -m disa_iql.train -m`` call over ``algos`` x ``tasks`` x ``seeds`` into the
     run store ``store``, each run in its content-addressed directory (``${run_subdir:}``,
     :mod:`disa_iql.train.runkey`); ``penalty=`` for penalised algorithms only. The first
@@ -116,24 +130,44 @@ def training_command(
     stacked = profile.get("stack_seeds") and len(seeds) > 1 and all(map(stackable, algos))
     seed = [f"seed={seeds[0]}", f"seeds=[{sweep(seeds)}]"] if stacked else [f"seed={sweep(seeds)}"]
     return [
-        sys.executable, "-m", "disa_iql.train", "-m", f"algo={sweep(algos)}",
-        *([] if penalty is None else [f"penalty={penalty}"]), f"task={sweep(tasks)}",
-        *seed, *profile_overrides(profile), f"hydra.sweep.dir={store}",
-        "hydra.sweep.subdir=${run_subdir:}", f"hydra/launcher={launcher}", *parallel, *overrides,
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "disa_iql.train",
+        "-m",
+        f"algo={sweep(algos)}",
+        *([] if penalty is None else [f"penalty={penalty}"]),
+        f"task={sweep(tasks)}",
+        *seed,
+        *profile_overrides(profile),
+        f"hydra.sweep.dir={store}",
+        "hydra.sweep.subdir=${run_subdir:}",
+        f"hydra/launcher={launcher}",
+        *parallel,
+        *overrides,
+    ]
 
 
 def profile_overrides(profile: Any) -> list[str]:
     """The training overrides every run of ``profile`` has: schedule, data, logger, its own."""
-    return [f"experiment={profile['experiment']}",
-            f"data_dir={Path(profile['data_dir']).resolve()}", f"logger={profile['logger']}",
-            *profile["train_overrides"]]  # fmt: skip
+    return [
+        f"experiment={profile['experiment']}",
+        f"data_dir={Path(profile['data_dir']).resolve()}",
+        f"logger={profile['logger']}",
+        *profile["train_overrides"],
+    ]
 
 
 def training_commands(
-    profile: Any, store: Path, launcher: str, n_jobs: int, *, algos: list[str],
-    penalty: str | None, overrides: tuple[str, ...] = (), **grid: Any,
-) -> list[list[str]]:  # fmt: skip
+    profile: Any,
+    store: Path,
+    launcher: str,
+    n_jobs: int,
+    *,
+    algos: list[str],
+    penalty: str | None,
+    overrides: tuple[str, ...] = (),
+    **grid: Any,
+) -> list[list[str]]:
     """The training multiruns of ``algos`` x ``grid`` (tasks, seeds): one over the algorithms
     without a penalty, one over the penalised ones (with ``penalty=``), one per algorithm
     that cannot be seed-stacked (with ``profile.stack_seeds``) and one per algorithm of
@@ -150,13 +184,23 @@ def training_commands(
         shared = [a for a in shared if a not in alone]
     else:
         alone = []
-    groups = [([a for a in shared if not penalised(a)], ()),
-              ([a for a in shared if penalised(a)], ())]  # fmt: skip
+    groups = [
+        ([a for a in shared if not penalised(a)], ()),
+        ([a for a in shared if penalised(a)], ()),
+    ]
     groups += [([a], ()) for a in alone] + [([a], tuple(own[a])) for a in algos if a in own]
     launch = (profile, store, launcher, n_jobs)
-    return [training_command(*launch, algos=group, **grid, overrides=overrides + extra,
-                             penalty=penalty if penalised(group[0]) else None)
-            for group, extra in groups if group]  # fmt: skip
+    return [
+        training_command(
+            *launch,
+            algos=group,
+            **grid,
+            overrides=overrides + extra,
+            penalty=penalty if penalised(group[0]) else None,
+        )
+        for group, extra in groups
+        if group
+    ]
 
 
 def stackable(config: str) -> bool:
@@ -213,8 +257,11 @@ def emulated_bf16(profile: Any, algos: list[str]) -> list[str]:
     for algo in algos:
         own = (profile.get("algo_overrides") or {}).get(algo, [])
         overrides = [*profile.train_overrides, *own]
-        algo_precision = (last(overrides, "algo.precision") or algo_setting(algo, "precision")
-                          if has_algo_precision(algo) else None)  # fmt: skip
+        algo_precision = (
+            last(overrides, "algo.precision") or algo_setting(algo, "precision")
+            if has_algo_precision(algo)
+            else None
+        )
         if "bf16" in (last(overrides, "experiment.precision"), algo_precision):
             found.append(algo)
     return found

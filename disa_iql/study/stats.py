@@ -46,9 +46,12 @@ def bootstrap_diff(
 
 
 def bootstrap_contrast(
-    groups: list[np.ndarray], weights: list[float], samples: int = 10_000, level: float = 0.95,
+    groups: list[np.ndarray],
+    weights: list[float],
+    samples: int = 10_000,
+    level: float = 0.95,
     seed: int = 0,
-) -> Estimate:  # fmt: skip
+) -> Estimate:
     """Percentile bootstrap of ``sum_k weights[k] mean(groups[k])`` for independent groups
     (seeds of different settings), each resampled with replacement; e.g. a difference of
     differences (DiSA - IQL in one row minus DiSA - IQL in another) with weights
@@ -57,8 +60,10 @@ def bootstrap_contrast(
     if any(g.size == 0 for g in groups):
         raise ValueError("bootstrap_contrast needs at least one value in every group")
     rng = np.random.default_rng(seed)
-    stats = sum(w * rng.choice(g, size=(samples, g.size)).mean(axis=1)
-                for g, w in zip(groups, weights, strict=True))  # fmt: skip
+    stats = sum(
+        w * rng.choice(g, size=(samples, g.size)).mean(axis=1)
+        for g, w in zip(groups, weights, strict=True)
+    )
     tail = 100 * (1 - level) / 2
     low, high = np.percentile(stats, [tail, 100 - tail])
     mean = sum(w * g.mean() for g, w in zip(groups, weights, strict=True))

@@ -38,7 +38,7 @@ from disa_iql.study.records import CellRuns, read_rows
 from disa_iql.study.render import bar_figure, md_table, save_figure
 from disa_iql.study.results import Results, format_estimate
 from disa_iql.study.runner import Cell, subdirs
-from disa_iql.study.spec import verdict
+from disa_iql.study.spec import resolved, verdict
 from disa_iql.study.specs.tables import deviations
 from disa_iql.train.calibrate import SCALE_KINDS
 
@@ -236,8 +236,8 @@ class Ablation(Study):
             if not (diffs := [(s, d) for s, d in diffs if d is not None]):
                 continue
             best, d = max(diffs, key=lambda x: x[1].mean)
-            above = [f"{s:g}" for s, e in diffs if e.n >= 2 and e.low > 0]
-            below = [f"{s:g}" for s, e in diffs if e.n >= 2 and e.high < 0]
+            above = [f"{s:g}" for s, e in diffs if resolved(e) and e.mean > 0]
+            below = [f"{s:g}" for s, e in diffs if resolved(e) and e.mean < 0]
             reading.append(
                 f"`{kind}`: best mean at scale {best:g}, {format_estimate(d, 1, signed=True)} "
                 f"points from {label}; resolved above {label} at "
