@@ -34,10 +34,7 @@ from disa_iql.train.checkpoint import (
 )
 from disa_iql.train.config import MATMUL_DTYPES, dataset_identity
 from disa_iql.train.figures import plot_training_curves
-
-#: the key of ``config.json`` and ``results.json`` holding the dataset's identity
-#: (:func:`~disa_iql.train.config.dataset_identity`); the run's config is the rest
-DATASET_KEY = "dataset_identity"
+from disa_iql.train.runkey import DATASET_KEY
 
 
 def make_buffer(
@@ -172,7 +169,7 @@ class SeedRun:
         task, exp = self.cfg.task, self.cfg.experiment
         return evaluate_policy(
             self.policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
-            per_half=task.per_half, device=self.device, goal_region=task.eval_goal_region,
+            device=self.device, goal_region=task.eval_goal_region,
             radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector, seen=seen,
         )  # fmt: skip
 
