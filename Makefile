@@ -90,7 +90,7 @@ train: $(STAMP)  ## one offline run; resumes if killed (ARGS=algo=iql task=ood s
 multirun: $(STAMP)  ## DiSA-IQL penalties x 3 seeds in parallel (joblib) -> multirun/train/<experiment>/summary.md
 	$(PY) -m disa_iql.train -m penalty=count,tv,kl,chi2,wasserstein seed=0,1,2 $(ARGS)
 
-.PHONY: study reproduce-tables ablate-penalties ablate-baselines attribute shifts precision
+.PHONY: study reproduce-tables ablate-penalties ablate-baselines attribute shifts precision quality
 PROFILE ?= default
 STUDY ?= tables
 study: $(STAMP)  ## any registered study (docs/studies.md) -> results/<study>/REPORT.md (STUDY=..., PROFILE=...)
@@ -110,6 +110,9 @@ shifts: $(STAMP)  ## every algorithm on in_dist, ood, quarter, radial: seen vs u
 
 ablate-baselines: $(STAMP)  ## BC/IQL policy head x preprocessing variants -> results/baselines/REPORT.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=baselines $(ARGS)
+
+quality: $(STAMP)  ## BC, TD3+BC, IQL, DiSA-IQL (count, ensemble) on expert/medium/medium-replay/medium-expert data -> results/quality/REPORT.md
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=quality $(ARGS)
 
 precision: $(STAMP)  ## BC/IQL/DiSA-IQL in bf16 beside fp32 -> results/precision/REPORT.md (PROFILE=...)
 	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=precision $(ARGS)

@@ -42,19 +42,32 @@ def run_command(command: list[str]) -> None:
         raise StudyError(f"`{shlex.join(command)}` exited with status {code}")
 
 
-def dataset_command(name: str, episodes: int, data_dir: Path, checkpoint: Path) -> list[str]:
-    """The dataset CLI call writing ``data_dir/name`` with ``episodes`` behaviour episodes."""
+def dataset_command(
+    name: str,
+    episodes: int,
+    data_dir: Path,
+    quality: str = "expert",
+    checkpoint: Path | None = None,
+) -> list[str]:
+    """The dataset CLI call writing ``data_dir/name`` (``data_dir/name-quality`` for another
+    quality than ``expert``) with ``episodes`` episodes (the behaviour policy at
+    ``checkpoint``; None: the data app's default)."""
+    out = name if quality == "expert" else f"{name}-{quality}"
     return [
         sys.executable,
         "-m",
         "disa_iql.data",
         "generate",
         f"dataset={name}",
+        f"quality={quality.replace('-', '_')}",
         f"dataset.n_episodes={episodes}",
         f"out_dir={data_dir}",
-        "behavior_source=checkpoint",
-        f"behavior.checkpoint={checkpoint}",
-        f"hydra.run.dir={data_dir}/.logs/{name}",
+        *(
+            ("behavior_source=checkpoint", f"behavior.checkpoint={checkpoint}")
+            if checkpoint
+            else ()
+        ),
+        f"hydra.run.dir={data_dir}/.logs/{out}",
     ]
 
 
@@ -101,7 +114,7 @@ def ensure_datasets(profile: Any, checkpoint: Path, tasks: list[str]) -> None:
         if existing_dataset(path, profile.episodes, sha):
             print(f"dataset {path}: present ({profile.episodes} episodes), reused")
             continue
-        run_command(dataset_command(name, profile.episodes, data_dir, checkpoint))
+        run_command(dataset_command(name, profile.episodes, data_dir, checkpoint=checkpoint))
 
 
 def training_command(

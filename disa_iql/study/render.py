@@ -117,6 +117,35 @@ def bar_figure(
     return save_figure(fig, path)
 
 
+def line_figure(
+    r: Results,
+    cells: dict[tuple[str, str, str], CellRuns | None],
+    metrics: Sequence[Metric],
+    path: Path,
+) -> Path:
+    """One panel per task and metric: each label's mean (95% CI bars) against the third
+    coordinate of ``cells`` keys ``(label, task, x)``, in their order (e.g. data quality)."""
+    tasks = list(dict.fromkeys(k[1] for k in cells))
+    fig = Figure(figsize=(3.6 * len(metrics), 3.0 * len(tasks)))
+    axes = np.asarray(fig.subplots(len(tasks), len(metrics), squeeze=False))
+    for row, task in enumerate(tasks):
+        xs = list(dict.fromkeys(k[2] for k in cells if k[1] == task))
+        for col, metric in enumerate(metrics):
+            ax = axes[row, col]
+            for label in dict.fromkeys(k[0] for k in cells):
+                est = [r.estimate(cells.get((label, task, x)), metric) for x in xs]
+                mean = [np.nan if e is None else e.mean for e in est]
+                err = [[0, 0] if e is None else [e.mean - e.low, e.high - e.mean] for e in est]
+                ax.errorbar(
+                    range(len(xs)), mean, yerr=np.array(err).T, capsize=3, marker="o", label=label
+                )
+            ax.set_xticks(range(len(xs)), xs, fontsize=8)
+            ax.set(title=f"{task}: {metric.label}", ylabel=metric.title, ylim=(-5, 105))
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
 def run_setting(cells: Sequence[CellRuns], key: str) -> Any:
     """``key`` (dotted) of the first finished run's resolved config."""
     for c in cells:

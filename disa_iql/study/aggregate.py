@@ -1,0 +1,83 @@
+"""Aggregates over a study's cells with rliable (Agarwal et al. 2021): the interquartile mean
+of each algorithm's scores over all cells and the probability of improvement over a
+reference, with stratified bootstrap 95% CIs (cells are the strata, seeds resampled in each)."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Hashable
+
+import numpy as np
+
+from disa_iql.study.records import CellRuns
+from disa_iql.study.render import md_table
+from disa_iql.study.results import Results
+from disa_iql.study.spec import Metric
+
+
+
+def score_matrices(
+    r: Results, cells: dict[tuple[str, Hashable, Hashable], CellRuns | None], metric: Metric
+) -> dict[str, np.ndarray]:
+    """``label -> scores [seeds, strata]`` over the strata (``cells`` keys after the label)
+    where every label has ``metric`` for the same number of seeds; seeds sorted."""
+    labels = list(dict.fromkeys(k[0] for k in cells))
+    strata = list(dict.fromkeys(k[1:] for k in cells))
+    values = {k: r.values(c, metric) for k, c in cells.items()}
+    sizes = {s: {len(values.get((a, *s), ())) for a in labels} for s in strata}
+    full = [s for s in strata if len(sizes[s]) == 1 and min(sizes[s]) >= 2]
+    return {a: np.stack([values[(a, *s)] for s in full], axis=1) for a in labels} if full else {}
+
+
+def aggregate_table(
+    r: Results,
+    cells: dict[tuple[str, Hashable, Hashable], CellRuns | None],
+    metric: Metric,
+    reference: str,
+) -> list[str]:
+    """Markdown: per label, IQM of ``metric`` and P(label > ``reference``), 95% CIs from
+    ``r.samples`` stratified bootstrap resamples (the engine's ``bootstrap_samples``)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = score_matrices(r, cells, metric)
+    if not scores:
+        return ["## Aggregate", "", "No stratum has every algorithm with two or more seeds.", ""]
+
+    def iqm_of(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x)])
+
+    seeded = {"reps": r.samples, "random_state": np.random.RandomState(0)}  # a fixed aggregate
+    pairs = {a: [s, scores[reference]] for a, s in scores.items() if a != reference}
+    with warnings.catch_warnings():  # arch's notice that rliable passes a RandomState
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        iqm, iqm_ci = rly.get_interval_estimates(scores, iqm_of, **seeded)
+        poi, poi_ci = rly.get_interval_estimates(
+            pairs, metrics.probability_of_improvement, **seeded
+        )
+    iqm, poi = (
+        {a: float(np.squeeze(v)) for a, v in iqm.items()},
+        {a: float(np.squeeze(v)) for a, v in poi.items()},
+    )
+    iqm_ci, poi_ci = ({a: np.ravel(v) for a, v in ci.items()} for ci in (iqm_ci, poi_ci))
+    n_seeds, n_strata = next(iter(scores.values())).shape
+    rows = [
+        [
+            a,
+            f"{iqm[a]:.1f} [{iqm_ci[a][0]:.1f}, {iqm_ci[a][1]:.1f}]",
+            "-" if a == reference else f"{poi[a]:.2f} [{poi_ci[a][0]:.2f}, {poi_ci[a][1]:.2f}]",
+        ]
+        for a in scores
+    ]
+    return [
+        "## Aggregate (rliable)",
+        "",
+        f"Over the {n_strata} cells (task, quality) where every algorithm has {n_seeds} seeds: "
+        f"interquartile mean of {metric.title} and the probability that a run of the row's "
+        f"algorithm beats one of {reference} on a random cell, P(X > {reference}); stratified "
+        f"bootstrap 95% CIs ({r.samples} resamples). P(X > {reference}) resolves where its CI "
+        "excludes 0.5.",
+        "",
+        *md_table(["algorithm", f"IQM {metric.title}", f"P(X > {reference})"], rows),
+        "",
+    ]
