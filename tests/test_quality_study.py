@@ -86,14 +86,15 @@ def _results(tmp_path: Path, rates: dict[str, float]) -> Results:
 def test_report_of_synthetic_runs(tmp_path):
     r = _results(tmp_path, {"iql": 0.8, "bc": 0.6, "ensemble": 0.9})
     text = "\n".join(Quality().report(r))
-    rows: dict[str, list[str]] = {}  # the first table's rows (ood)
+    rows = {}  # (data, algorithm) -> the cells of the ood table
     for ln in text.split("## Aggregate")[0].splitlines():
         if ln.startswith("| ") and "---" not in ln:
-            rows.setdefault(ln.split("|")[1].strip(), ln.split("|")[2:-1])
-    assert rows["IQL"][0].strip().startswith("81.0 [80.0, 82.0]")  # expert, all goals
-    assert rows["IQL"][5].strip().startswith("30.5")  # medium, unseen: half of 61 %
-    assert rows["BC"][-1].strip() == "- / -" and rows["IQL"][-1].strip() == "0.5 / 0.5"
-    assert "DiSA-IQL (ensemble)" in rows
+            data, algo, *rest = (x.strip() for x in ln.split("|")[1:-1])
+            rows[(data, algo)] = rest
+    assert rows[("expert", "IQL")][0].startswith("81.0 [80.0, 82.0]")  # all goals
+    assert rows[("medium", "IQL")][2].startswith("30.5")  # unseen: half of 61 %
+    assert rows[("medium", "BC")][-1] == "-" and rows[("expert", "IQL")][-1] == "0.5"
+    assert ("medium", "DiSA-IQL (ensemble)") in rows
     assert (r.out / "figures" / "quality.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -103,7 +104,7 @@ def test_aggregate_by_hand(tmp_path):
     r = _results(tmp_path, {"iql": 0.8, "bc": 0.6, "ensemble": 0.9})
     cells = {
         (label, "ood", q): r.cell(q + suffix, "ood", algo)
-        for label, algo, suffix in Quality().rows(r, "ood")
+        for label, algo, suffix in Quality().rows(r)
         for q in ("expert", "medium")
     }
     scores = score_matrices(r, cells, SUCCESS)
@@ -122,7 +123,7 @@ def test_aggregate_uses_only_cells_where_everyone_has_the_seeds(tmp_path):
     r.cells[("medium", "ood", "bc")].runs.pop()
     cells = {
         (label, "ood", q): r.cell(q + suffix, "ood", algo)
-        for label, algo, suffix in Quality().rows(r, "ood")
+        for label, algo, suffix in Quality().rows(r)
         for q in ("expert", "medium")
     }
     assert score_matrices(r, cells, SUCCESS)["IQL"].shape == (3, 1)

@@ -1,8 +1,6 @@
-"""Data quality under shift, the D4RL way: every algorithm on the ``expert``, ``medium``,
-``medium-replay`` and ``medium-expert`` datasets of each task (``docs/design.md`` section
-4.2), success on all, seen and unseen goals, the IQL family's advantage-weight ESS, and an
-rliable aggregate over all cells (IQM, P(X > reference)). ``expert`` is the profile's own
-dataset, so its cells are the runs other studies already made."""
+"""Data quality under shift, the D4RL way (``docs/design.md`` section 4.2): every algorithm on
+each task's qualities; ``expert`` is the profile's dataset (other studies' runs). Success on all,
+seen and unseen goals, advantage-weight ESS, an rliable aggregate (IQM, P(X > reference))."""
 
 from __future__ import annotations
 
@@ -17,14 +15,14 @@ from disa_iql.study.render import line_figure, md_table
 from disa_iql.study.results import Results
 from disa_iql.study.specs.baselines import diagnostics
 
+QUALITIES = ["expert", "medium", "medium-replay", "medium-expert"]
+
 
 @dataclass
 class QualityOptions(StudyOptions):
     tasks: list[str] | None = field(default_factory=lambda: ["in_dist", "ood", "quarter"])
     algos: list[str] | None = field(default_factory=lambda: ["td3_bc", "disa_iql", "iql", "bc"])
-    qualities: list[str] = field(
-        default_factory=lambda: ["expert", "medium", "medium-replay", "medium-expert"]
-    )
+    qualities: list[str] = field(default_factory=lambda: list(QUALITIES))
     only_on: dict[str, list[str]] = field(default_factory=lambda: {"in_dist": ["medium-replay"]})
     variants: dict[str, list[str]] = field(
         default_factory=lambda: {"ensemble": ["penalty=ensemble"]}
@@ -53,43 +51,30 @@ class Quality(Study):
         return arms
 
     def prepare(self, ctx) -> None:
-        """Generate the quality datasets ``data_dir`` lacks (``expert``: the engine's)."""
         data_dir = Path(ctx.profile.data_dir).resolve()
         for task in [] if ctx.report_only else ctx.tasks:
             for q in self.qualities(ctx.options, task):
                 if q != "expert" and not (data_dir / f"{task}-{q}" / "metadata.json").exists():
                     run_command(dataset_command(task, ctx.profile.episodes, data_dir, q))
 
-    def rows(self, r: Results, task: str) -> list[tuple[str, str, str]]:
-        """(label, algorithm, arm suffix) of each table row: the algorithms, then the variants."""
-        o = r.ctx.options
-        rows = [(algo_label(a), a, "") for a in r.ctx.algos]
-        return rows + [
-            (f"{algo_label(o.variant_of)} ({v})", o.variant_of, f", {v}") for v in o.variants
-        ]
+    def rows(self, r: Results) -> list[tuple[str, str, str]]:  # (label, algorithm, arm suffix)
+        a, name = r.ctx.options.variant_of, algo_label(r.ctx.options.variant_of)
+        variants = [(f"{name} ({v})", a, f", {v}") for v in r.ctx.options.variants]
+        return [(algo_label(x), x, "") for x in r.ctx.algos] + variants
 
     def report(self, r: Results) -> list[str]:
-        o, lines, cells = r.ctx.options, [], {}
+        o, cells, metrics = r.ctx.options, {}, (SUCCESS, SEEN, UNSEEN)
+        ess = "ESS: the advantage weights' effective sample size (fraction of the batch; 1: BC)"
+        lines = [f"{ess}, mean over the last quarter of training (IQL family).", ""]
         for task in r.ctx.tasks:
-            qs = self.qualities(o, task)
-            head = [
-                "algorithm",
-                *(f"{q} {m.label} (%)" for q in qs for m in (SUCCESS, SEEN, UNSEEN)),
-                "ESS " + " / ".join(qs),
-            ]
             body = []
-            for label, algo, suffix in self.rows(r, task):
-                found = [r.cell(q + suffix, task, algo) for q in qs]
-                cells.update({(label, task, q): c for q, c in zip(qs, found, strict=True)})
-                ess = " / ".join(diagnostics(c, "weight_ess") or "-" for c in found)
-                body.append(
-                    [
-                        label,
-                        *(r.text(c, m, note=True) for c in found for m in (SUCCESS, SEEN, UNSEEN)),
-                        ess,
-                    ]
-                )
-            lines += [f"## {task}", "", *md_table(head, body), ""]
+            for q in self.qualities(o, task):
+                for label, algo, suffix in self.rows(r):
+                    c = cells[(label, task, q)] = r.cell(q + suffix, task, algo)
+                    found = [r.text(c, m, note=True) for m in metrics]
+                    body.append([q, label, *found, diagnostics(c, "weight_ess") or "-"])
+            head = ["data", "algorithm", *(m.title for m in metrics), "ESS"]
+            lines += [f"## {task}", "", *md_table(head, body, left=2), ""]
         png = line_figure(r, cells, (SEEN, UNSEEN), r.out / "figures" / "quality.png")
         lines += [f"![success against data quality]({png.relative_to(r.out)})", ""]
         return lines + aggregate_table(r, cells, SUCCESS, algo_label(o.reference))
