@@ -32,7 +32,7 @@ def test_grid_arms_tasks_and_dataset_paths():
         *(
             f"{q}{v}"
             for q in ("expert", "medium", "medium-replay", "medium-expert")
-            for v in ("", ", ensemble")
+            for v in ("", ", ensemble", ", return range")
         ),
     ]
     assert arms["expert"].overrides == () and arms["expert"].tasks == ("ood", "quarter")
@@ -43,7 +43,7 @@ def test_grid_arms_tasks_and_dataset_paths():
 
 
 def test_the_dataset_override_resolves_per_task(tmp_path):
-    override = Quality().arms(_ctx())[2].overrides[0]
+    override = next(a for a in Quality().arms(_ctx()) if a.label == "medium").overrides[0]
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
         cfg = compose("train", overrides=["task=quarter", f"data_dir={tmp_path}", override])
     assert cfg.task.dataset == f"{tmp_path}/quarter-medium"
@@ -95,6 +95,7 @@ def test_report_of_synthetic_runs(tmp_path):
     assert rows[("medium", "IQL")][2].startswith("30.5")  # unseen: half of 61 %
     assert rows[("medium", "BC")][-1] == "-" and rows[("expert", "IQL")][-1] == "0.5"
     assert ("medium", "DiSA-IQL (ensemble)") in rows
+    assert rows[("medium", "IQL (return range)")][0] == "not run"
     assert (r.out / "figures" / "quality.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -108,6 +109,7 @@ def test_aggregate_by_hand(tmp_path):
         for q in ("expert", "medium")
     }
     scores = score_matrices(r, cells, SUCCESS)
+    assert set(scores) == {"IQL", "BC", "DiSA-IQL (ensemble)"}  # IQL (return range): no runs
     assert scores["IQL"].shape == (3, 2)
     np.testing.assert_allclose(scores["IQL"][:, 1], [60.0, 61.0, 62.0])
     text = "\n".join(aggregate_table(r, cells, SUCCESS, "IQL"))

@@ -19,10 +19,10 @@ def score_matrices(
     r: Results, cells: dict[tuple[str, Hashable, Hashable], CellRuns | None], metric: Metric
 ) -> dict[str, np.ndarray]:
     """``label -> scores [seeds, strata]`` over the strata (``cells`` keys after the label)
-    where every label has ``metric`` for the same number of seeds; seeds sorted."""
-    labels = list(dict.fromkeys(k[0] for k in cells))
-    strata = list(dict.fromkeys(k[1:] for k in cells))
+    where every label with runs has ``metric`` for the same number (>= 2) of seeds."""
     values = {k: r.values(c, metric) for k, c in cells.items()}
+    labels = list(dict.fromkeys(k[0] for k, v in values.items() if v.size))  # those with runs
+    strata = list(dict.fromkeys(k[1:] for k in cells))
     sizes = {s: {len(values.get((a, *s), ())) for a in labels} for s in strata}
     full = [s for s in strata if len(sizes[s]) == 1 and min(sizes[s]) >= 2]
     return {a: np.stack([values[(a, *s)] for s in full], axis=1) for a in labels} if full else {}

@@ -1,6 +1,5 @@
-"""Data quality under shift, the D4RL way (``docs/design.md`` section 4.2): every algorithm on
-each task's qualities; ``expert`` is the profile's dataset (other studies' runs). Success on all,
-seen and unseen goals, advantage-weight ESS, an rliable aggregate (IQM, P(X > reference))."""
+"""Data quality under shift, the D4RL way (``docs/design.md`` 4.2): success on all, seen and
+unseen goals per quality (``expert``: the profile's data), ESS, rliable IQM and P(X > IQL)."""
 
 from __future__ import annotations
 
@@ -16,6 +15,10 @@ from disa_iql.study.results import Results
 from disa_iql.study.specs.baselines import diagnostics
 
 QUALITIES = ["expert", "medium", "medium-replay", "medium-expert"]
+VARIANTS = {
+    "disa_iql:ensemble": ["penalty=ensemble"],
+    "iql:return range": ["preprocess.reward=return_range"],
+}
 
 
 @dataclass
@@ -24,10 +27,7 @@ class QualityOptions(StudyOptions):
     algos: list[str] | None = field(default_factory=lambda: ["td3_bc", "disa_iql", "iql", "bc"])
     qualities: list[str] = field(default_factory=lambda: list(QUALITIES))
     only_on: dict[str, list[str]] = field(default_factory=lambda: {"in_dist": ["medium-replay"]})
-    variants: dict[str, list[str]] = field(
-        default_factory=lambda: {"ensemble": ["penalty=ensemble"]}
-    )
-    variant_of: str = "disa_iql"  # the algorithm the variants change
+    variants: dict[str, list[str]] = field(default_factory=lambda: dict(VARIANTS))  # algo:row
     reference: str = "iql"  # P(X > reference) in the aggregate
 
 
@@ -46,8 +46,9 @@ class Quality(Study):
             tasks = tuple(t for t in ctx.tasks if q in self.qualities(o, t))
             data = () if q == "expert" else (f"task.dataset=${{data_dir}}/${{task.name}}-{q}",)
             arms.append(Arm(q, data, tasks))
-            for v, extra in o.variants.items():
-                arms.append(Arm(f"{q}, {v}", (*data, *extra), tasks, (o.variant_of,)))
+            for key, extra in o.variants.items():
+                algo, _, v = key.partition(":")
+                arms.append(Arm(f"{q}, {v}", (*data, *extra), tasks, (algo,)))
         return arms
 
     def prepare(self, ctx) -> None:
@@ -58,14 +59,13 @@ class Quality(Study):
                     run_command(dataset_command(task, ctx.profile.episodes, data_dir, q))
 
     def rows(self, r: Results) -> list[tuple[str, str, str]]:  # (label, algorithm, arm suffix)
-        a, name = r.ctx.options.variant_of, algo_label(r.ctx.options.variant_of)
-        variants = [(f"{name} ({v})", a, f", {v}") for v in r.ctx.options.variants]
-        return [(algo_label(x), x, "") for x in r.ctx.algos] + variants
+        variants = [key.partition(":") for key in r.ctx.options.variants]
+        rows = [(algo_label(a), a, "") for a in r.ctx.algos]
+        return rows + [(f"{algo_label(a)} ({v})", a, f", {v}") for a, _, v in variants]
 
     def report(self, r: Results) -> list[str]:
         o, cells, metrics = r.ctx.options, {}, (SUCCESS, SEEN, UNSEEN)
-        ess = "ESS: the advantage weights' effective sample size (fraction of the batch; 1: BC)"
-        lines = [f"{ess}, mean over the last quarter of training (IQL family).", ""]
+        lines = ["ESS: advantage-weight effective sample size, batch fraction (1: BC).", ""]
         for task in r.ctx.tasks:
             body = []
             for q in self.qualities(o, task):
@@ -76,5 +76,5 @@ class Quality(Study):
             head = ["data", "algorithm", *(m.title for m in metrics), "ESS"]
             lines += [f"## {task}", "", *md_table(head, body, left=2), ""]
         png = line_figure(r, cells, (SEEN, UNSEEN), r.out / "figures" / "quality.png")
-        lines += [f"![success against data quality]({png.relative_to(r.out)})", ""]
-        return lines + aggregate_table(r, cells, SUCCESS, algo_label(o.reference))
+        figure = [f"![success against data quality]({png.relative_to(r.out)})", ""]
+        return [*lines, *figure, *aggregate_table(r, cells, SUCCESS, algo_label(o.reference))]
