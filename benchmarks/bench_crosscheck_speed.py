@@ -55,8 +55,20 @@ def ours_steps_per_second(dataset: Path, algo_name: str, steps: int) -> float:
 def d3rlpy_steps_per_second(python: Path, dataset: Path, algo_name: str, steps: int) -> float:
     """Steps/s of d3rlpy's ``fit`` for ``steps`` steps (the worker's own measurement)."""
     with tempfile.TemporaryDirectory() as out:
-        command = [str(python), str(WORKER), "--dataset", str(dataset), "--algo", algo_name,
-                   "--seed", "0", "--steps", str(steps), "--out", out]  # fmt: skip
+        command = [
+            str(python),
+            str(WORKER),
+            "--dataset",
+            str(dataset),
+            "--algo",
+            algo_name,
+            "--seed",
+            "0",
+            "--steps",
+            str(steps),
+            "--out",
+            out,
+        ]
         subprocess.run(command, check=True, capture_output=True)
         return float(json.loads((Path(out) / "result.json").read_text())["steps_per_second"])
 
@@ -65,19 +77,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dataset", type=Path, default=ROOT / "data" / "default" / "ood")
     parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--crosscheck-python", type=Path,
-                        default=ROOT / ".venv-crosscheck" / "bin" / "python")  # fmt: skip
+    parser.add_argument(
+        "--crosscheck-python", type=Path, default=ROOT / ".venv-crosscheck" / "bin" / "python"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     load = os.getloadavg()[0]
     rows = []
     for algo_name in ("bc", "iql"):
         ours = ours_steps_per_second(args.dataset.resolve(), algo_name, args.steps)
-        theirs = d3rlpy_steps_per_second(args.crosscheck_python, args.dataset.resolve(),
-                                         algo_name, args.steps)  # fmt: skip
+        theirs = d3rlpy_steps_per_second(
+            args.crosscheck_python, args.dataset.resolve(), algo_name, args.steps
+        )
         rows.append(f"| {algo_name} | {ours:.0f} | {theirs:.0f} | {ours / theirs:.2f} |")
-    print(f"{args.steps} gradient steps, batch 256, one thread; load average {load:.1f} -> "
-          f"{os.getloadavg()[0]:.1f}\n")  # fmt: skip
+    print(
+        f"{args.steps} gradient steps, batch 256, one thread; load average {load:.1f} -> "
+        f"{os.getloadavg()[0]:.1f}\n"
+    )
     print(
         "| algo | ours (steps/s) | d3rlpy 2.8.1 (steps/s) | ours / d3rlpy |\n|---|---:|---:|---:|"
     )

@@ -44,7 +44,7 @@ def torch_rate(
     warm-up call compiles when ``compile_physics``."""
     env = SoftSnakeEnv(
         batch, dtype=dtype, device=device, seed=0, max_steps=10**9, compile_physics=compile_physics
-    )  # fmt: skip  (never done: no frozen envs)
+    )  # never done: no frozen envs
     td = env.reset()
     td["goal"] = torch.full((batch, 2), 50.0, dtype=dtype, device=device)
     td = env.reset(td)

@@ -106,13 +106,17 @@ def main() -> None:
     eval_s = _eval_s(100, exp["eval_max_steps"])
     per_run_eval = evals * eval_s * exp["eval_goals"] / 100 + eval_s * exp["final_eval_goals"] / 100
     print(f"## Projected `make reproduce-tables` grid ({machine()})\n")
-    print(f"Profile `{profile.name}`: {list(profile.algos)} x tasks {list(profile.tasks)} x "
-          f"seeds {list(profile.seeds)}, {exp['steps']} steps each, one thread per job, "
-          f"{args.n_jobs} jobs at a time. Evaluation per run: {per_run_eval:.0f} s "
-          f"({evals} x {exp['eval_goals']} goals + {exp['final_eval_goals']}, measured "
-          f"{eval_s:.1f} s per 100 goals).\n")  # fmt: skip
-    print("| lever | algo config | seeds per job | steps/s of each run (1 thread per job) | "
-          "min per run (share of its job) | runs |")  # fmt: skip
+    print(
+        f"Profile `{profile.name}`: {list(profile.algos)} x tasks {list(profile.tasks)} x "
+        f"seeds {list(profile.seeds)}, {exp['steps']} steps each, one thread per job, "
+        f"{args.n_jobs} jobs at a time. Evaluation per run: {per_run_eval:.0f} s "
+        f"({evals} x {exp['eval_goals']} goals + {exp['final_eval_goals']}, measured "
+        f"{eval_s:.1f} s per 100 goals).\n"
+    )
+    print(
+        "| lever | algo config | seeds per job | steps/s of each run (1 thread per job) | "
+        "min per run (share of its job) | runs |"
+    )
     print("|---|---|---|---|---|---|")
     walls = {}
     for lever, (overrides, stack) in levers.items():
@@ -131,15 +135,19 @@ def main() -> None:
                 run_s = exp["steps"] / rate + per_run_eval
                 durations += [run_s] * runs_per_algo
             if lever == "" or extra or (stack != stack_seeds and stackable(name)):
-                print(f"| {lever or 'as configured'} | {name} | {stacked or 1} | {rate:.1f} | "
-                      f"{run_s / 60:.1f} | {runs_per_algo} |")  # fmt: skip
+                print(
+                    f"| {lever or 'as configured'} | {name} | {stacked or 1} | {rate:.1f} | "
+                    f"{run_s / 60:.1f} | {runs_per_algo} |"
+                )
         walls[lever] = (schedule(durations, args.n_jobs), sum(durations))
     print("\n| lever | projected wall (min) | core-minutes | ratio to as configured |")
     print("|---|---|---|---|")
     base = walls[""][0]
     for lever, (wall, total) in walls.items():
-        print(f"| {lever or 'as configured'} | {wall / 60:.0f} | {total / 60:.0f} | "
-              f"{base / wall:.2f}x |")  # fmt: skip
+        print(
+            f"| {lever or 'as configured'} | {wall / 60:.0f} | {total / 60:.0f} | "
+            f"{base / wall:.2f}x |"
+        )
     print(f"\nload average after: {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -131,10 +131,12 @@ def main() -> None:
         algo = _algorithm("disa_iql", penalty=penalty)
         entries.append((f"DiSA-IQL, penalty={penalty}", _update(algo, batch), args.steps))
     #: experiment.precision=bf16 twins of (label of the fp32 entry, algo, penalty, overrides)
-    twins = [("BC (BCLoss)", "bc", None, {}),
-             ("CQL (FusedCQLLoss, 3 x 50 actions, bf16)", "cql", None, {"precision": "bf16"}),
-             ("IQL (FusedIQLLoss)", "iql", None, {}),
-             ("DiSA-IQL, penalty=count", "disa_iql", "count", {})]  # fmt: skip
+    twins = [
+        ("BC (BCLoss)", "bc", None, {}),
+        ("CQL (FusedCQLLoss, 3 x 50 actions, bf16)", "cql", None, {"precision": "bf16"}),
+        ("IQL (FusedIQLLoss)", "iql", None, {}),
+        ("DiSA-IQL, penalty=count", "disa_iql", "count", {}),
+    ]
     #: on a CPU without bf16 units, bf16 GEMMs run on the fp32 kernels (disa_iql.precision);
     #: PyTorch's own bf16 GEMM, about 10x slower there, is timed beside them (CQL left out)
     fallback = emulates_bf16("cpu")
@@ -145,8 +147,9 @@ def main() -> None:
         if fallback and name != "cql":
             slow = _algorithm(name, penalty, torch.bfloat16, **overrides)
             slow.emulate_bf16 = False
-            entries.append((f"{label}, bf16 on PyTorch's GEMM", _update(slow, batch),
-                            max(2, steps // 10)))  # fmt: skip
+            entries.append(
+                (f"{label}, bf16 on PyTorch's GEMM", _update(slow, batch), max(2, steps // 10))
+            )
 
     best: dict[str, float] = {}
     for _ in range(args.repeats):
@@ -165,8 +168,10 @@ def main() -> None:
         print(f"| {label} | {rate:.1f} | {rate / base:.2f} | {rate / ours:.2f} |")
     gemm = "on the fp32 kernels" if fallback else "native"
     print(f"\nexperiment.precision=bf16 (all network matmuls; bf16 GEMMs {gemm}) against fp32,")
-    print("same rounds" + (" (and PyTorch's bf16 GEMM on this CPU without bf16 units):\n"
-                           if fallback else ":\n"))  # fmt: skip
+    print(
+        "same rounds"
+        + (" (and PyTorch's bf16 GEMM on this CPU without bf16 units):\n" if fallback else ":\n")
+    )
     print(
         "| algorithm | fp32 steps/s | bf16 steps/s | bf16 / fp32 |"
         + (" PyTorch bf16 GEMM steps/s | its / fp32 |" if fallback else "")

@@ -76,11 +76,16 @@ def main() -> None:
     parser.add_argument("--algos", nargs="*", default=list(CONFIGS), choices=list(CONFIGS))
     args = parser.parse_args()
     torch.set_num_threads(1)
-    entries = [(name, dtype, stacked) for name in args.algos
-               for dtype in (None, torch.bfloat16) for stacked in (False, True)]  # fmt: skip
-    steps = {(name, dtype, stacked): step_fn(members(default_config(name), args.seeds, dtype),
-                                              stacked)
-             for name, dtype, stacked in entries}  # fmt: skip
+    entries = [
+        (name, dtype, stacked)
+        for name in args.algos
+        for dtype in (None, torch.bfloat16)
+        for stacked in (False, True)
+    ]
+    steps = {
+        (name, dtype, stacked): step_fn(members(default_config(name), args.seeds, dtype), stacked)
+        for name, dtype, stacked in entries
+    }
     best = dict.fromkeys(entries, 0.0)
     emulated = emulates_bf16("cpu")  # bf16 GEMMs on the fp32 kernels (disa_iql.precision)
     for _ in range(args.repeats):

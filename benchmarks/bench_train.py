@@ -64,17 +64,25 @@ def main() -> None:
     step_s = train_s / args.steps
     total_s = setup_s + DEFAULT_STEPS * step_s + DEFAULT_EVALS * eval100_s + eval500_s
 
-    print(f"dataset {ds!r}, {args.threads} threads, load average {load_before:.1f} -> "
-          f"{os.getloadavg()[0]:.1f}\n")  # fmt: skip
+    print(
+        f"dataset {ds!r}, {args.threads} threads, load average {load_before:.1f} -> "
+        f"{os.getloadavg()[0]:.1f}\n"
+    )
     print("| measurement | time |\n|---|---|")
-    print(f"| setup: open + validate dataset, fit counts ({len(ds):,} transitions) | "
-          f"{setup_s:.1f} s |")  # fmt: skip
-    print(f"| {args.steps} DiSA-IQL gradient steps (batch 256, sampling included) | "
-          f"{train_s:.1f} s ({1 / step_s:.0f} steps/s) |")  # fmt: skip
+    print(
+        f"| setup: open + validate dataset, fit counts ({len(ds):,} transitions) | "
+        f"{setup_s:.1f} s |"
+    )
+    print(
+        f"| {args.steps} DiSA-IQL gradient steps (batch 256, sampling included) | "
+        f"{train_s:.1f} s ({1 / step_s:.0f} steps/s) |"
+    )
     print(f"| evaluation, 100 episodes x 150 steps | {eval100_s:.1f} s |")
     print(f"| evaluation, 500 episodes x 150 steps | {eval500_s:.1f} s |")
-    print(f"| default run (60 000 steps, 12 x 100-goal + final 500-goal evaluations), "
-          f"extrapolated | {total_s / 60:.0f} min |")  # fmt: skip
+    print(
+        f"| default run (60 000 steps, 12 x 100-goal + final 500-goal evaluations), "
+        f"extrapolated | {total_s / 60:.0f} min |"
+    )
 
 
 if __name__ == "__main__":

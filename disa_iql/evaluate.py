@@ -27,9 +27,11 @@ EVAL_GOALS = 500
 
 
 def evaluation_goals(
-    n_goals: int = EVAL_GOALS, seed: int = EVAL_SEED, goal_region: str = "full",
+    n_goals: int = EVAL_GOALS,
+    seed: int = EVAL_SEED,
+    goal_region: str = "full",
     radius_range: tuple[float, float] = RADIUS_RANGE,
-) -> torch.Tensor:  # fmt: skip
+) -> torch.Tensor:
     """The fixed evaluation goals [n_goals, 2] (m), identical on every machine and device."""
     generator = torch.Generator().manual_seed(seed)
     return sample_goals(n_goals, goal_region, tuple(radius_range), generator=generator)
@@ -94,8 +96,9 @@ def evaluate_policy(
     """
     device = torch.device(device)
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-        env = make_env({"action_mode": action_mode}, n_goals, max_steps=max_steps,
-                       device=device, seed=seed)  # fmt: skip
+        env = make_env(
+            {"action_mode": action_mode}, n_goals, max_steps=max_steps, device=device, seed=seed
+        )
         goals = evaluation_goals(n_goals, seed, goal_region, radius_range).to(device)
         ep = run_episodes(env, policy, goals)
     metrics = episode_metrics(ep)

@@ -95,8 +95,11 @@ def check_head(name: str) -> str:
 
 def head_of(actor: nn.Module) -> str:
     """The head of an actor built by :func:`make_actor` (``TypeError`` for other modules)."""
-    kinds = {NormalParamExtractor: "tanh_normal", TanhMeanStateFreeScale: "gaussian_tanh_mean",
-             nn.Tanh: "deterministic"}  # fmt: skip
+    kinds = {
+        NormalParamExtractor: "tanh_normal",
+        TanhMeanStateFreeScale: "gaussian_tanh_mean",
+        nn.Tanh: "deterministic",
+    }
     for module in actor.modules():
         for kind, name in kinds.items():
             if isinstance(module, kind):
@@ -137,8 +140,7 @@ def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> 
     if head == "tanh_normal":
         params = NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=cfg.scale_lb)
         net = nn.Sequential(_mlp(obs_dim, 2 * act_dim, cfg.hidden_sizes), params)
-        dist = {"distribution_class": TanhNormal,
-                "distribution_kwargs": {"low": -1.0, "high": 1.0}}  # fmt: skip
+        dist = {"distribution_class": TanhNormal, "distribution_kwargs": {"low": -1.0, "high": 1.0}}
     else:
         net = nn.Sequential(
             _mlp(obs_dim, act_dim, cfg.hidden_sizes), TanhMeanStateFreeScale(act_dim)
@@ -146,9 +148,13 @@ def make_actor(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> 
         dist = {"distribution_class": IndependentNormal}
     module = TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"])
     return ProbabilisticActor(
-        module, in_keys=["loc", "scale"], out_keys=[ACTION_KEY], spec=spec,
-        return_log_prob=False, **dist,
-    )  # fmt: skip
+        module,
+        in_keys=["loc", "scale"],
+        out_keys=[ACTION_KEY],
+        spec=spec,
+        return_log_prob=False,
+        **dist,
+    )
 
 
 def make_qvalue(obs_dim: int, act_dim: int, cfg: NetworkConfig | None = None) -> ValueOperator:

@@ -23,8 +23,7 @@ from disa_iql.runinfo import native_cpu_bf16
 
 _ATEN = torch.ops.aten
 #: the ATen GEMMs that autocast, nn.Linear and the fused functional MLPs reach on CPU
-GEMMS = frozenset({_ATEN.mm.default, _ATEN.addmm.default, _ATEN.bmm.default,
-                   _ATEN.baddbmm.default})  # fmt: skip
+GEMMS = frozenset({_ATEN.mm.default, _ATEN.addmm.default, _ATEN.bmm.default, _ATEN.baddbmm.default})
 
 
 class EmulatedBF16Gemms(TorchDispatchMode):

@@ -92,9 +92,11 @@ def machine() -> str:
     """CPU model, core count, CPU bf16 support, OS and torch version of this machine."""
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     bf16 = "native" if native_cpu_bf16() else "emulated"
-    return (f"{cpu_model()}, {os.cpu_count()} cores (CPU bf16 {bf16}), {gpu}; "
-            f"{platform.system()} {platform.release()}; Python {platform.python_version()}, "
-            f"torch {torch.__version__}")  # fmt: skip
+    return (
+        f"{cpu_model()}, {os.cpu_count()} cores (CPU bf16 {bf16}), {gpu}; "
+        f"{platform.system()} {platform.release()}; Python {platform.python_version()}, "
+        f"torch {torch.__version__}"
+    )
 
 
 def write_json(path: str | Path, data: Any) -> Path:

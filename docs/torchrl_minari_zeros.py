@@ -51,17 +51,25 @@ def episodes(n: int = 3, steps: int = 10) -> list[EpisodeBuffer]:
             o.append(obs), a.append(action), r.append(reward)
             term.append(terminated), trunc.append(truncated)
             done = terminated or truncated
-        out.append(EpisodeBuffer(id=seed, observations=np.array(o), actions=np.array(a),
-                                 rewards=np.array(r), terminations=np.array(term),
-                                 truncations=np.array(trunc)))  # fmt: skip
+        out.append(
+            EpisodeBuffer(
+                id=seed,
+                observations=np.array(o),
+                actions=np.array(a),
+                rewards=np.array(r),
+                terminations=np.array(term),
+                truncations=np.array(trunc),
+            )
+        )
     return out
 
 
 def torchrl_observations(tmp: Path, name: str) -> torch.Tensor:
     """``observation`` of every transition as ``MinariExperienceReplay`` reads the local
     dataset (its memmap copy under ``tmp / name``)."""
-    rb = MinariExperienceReplay(DATASET_ID, batch_size=4, root=tmp / name, download=False,
-                                load_from_local_minari=True)  # fmt: skip
+    rb = MinariExperienceReplay(
+        DATASET_ID, batch_size=4, root=tmp / name, download=False, load_from_local_minari=True
+    )
     return rb[:]["observation"]
 
 

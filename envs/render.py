@@ -88,11 +88,27 @@ def outcome_legend(ax: Axes, body: bool = True, **kwargs) -> None:
     (default: below the axes)."""
     grey = "0.35"
     handles = [
-        Line2D([], [], color=grey, ls="-", marker="o", ms=7, mfc=grey,
-               label=f"reached: solid path, filled {GOAL_TOLERANCE} m goal circle"),
-        Line2D([], [], color=grey, ls="--", marker="o", ms=7, mfc="none",
-               label="missed: dashed path, hollow goal circle"),
-    ]  # fmt: skip
+        Line2D(
+            [],
+            [],
+            color=grey,
+            ls="-",
+            marker="o",
+            ms=7,
+            mfc=grey,
+            label=f"reached: solid path, filled {GOAL_TOLERANCE} m goal circle",
+        ),
+        Line2D(
+            [],
+            [],
+            color=grey,
+            ls="--",
+            marker="o",
+            ms=7,
+            mfc="none",
+            label="missed: dashed path, hollow goal circle",
+        ),
+    ]
     if body:
         handles.append(Line2D([], [], color=grey, lw=1.8, alpha=0.5, label="final body shape"))
     handles.append(Line2D([], [], color=grey, ls="", marker="+", label="goal (same colour)"))

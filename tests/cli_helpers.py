@@ -70,8 +70,11 @@ def _exit_status(code: Any) -> int:
 def _logging_state() -> dict[str, tuple]:
     loggers = dict(logging.Logger.manager.loggerDict)
     loggers[""] = logging.getLogger()
-    return {name: (lg.level, list(lg.handlers), lg.propagate, lg.disabled)
-            for name, lg in loggers.items() if isinstance(lg, logging.Logger)}  # fmt: skip
+    return {
+        name: (lg.level, list(lg.handlers), lg.propagate, lg.disabled)
+        for name, lg in loggers.items()
+        if isinstance(lg, logging.Logger)
+    }
 
 
 def _restore_logging(saved: dict[str, tuple]) -> None:
@@ -150,8 +153,12 @@ def interpreter_warnings() -> Iterator[None]:
     with warnings.catch_warnings():
         warnings.resetwarnings()
         warnings.simplefilter("default")
-        for category in (ResourceWarning, ImportWarning, PendingDeprecationWarning,
-                         DeprecationWarning):  # fmt: skip
+        for category in (
+            ResourceWarning,
+            ImportWarning,
+            PendingDeprecationWarning,
+            DeprecationWarning,
+        ):
             warnings.filterwarnings("ignore", category=category)
         warnings.filterwarnings("default", category=DeprecationWarning, module="__main__")
         warnings.filterwarnings("ignore", r".*found in sys\.modules", RuntimeWarning)
@@ -159,8 +166,14 @@ def interpreter_warnings() -> Iterator[None]:
         yield
 
 
-def run_module(module: str, args: list[str], capture: pytest.CaptureFixture, *,
-               cwd: Path | None = None, env: Env | None = None) -> CliRun:  # fmt: skip
+def run_module(
+    module: str,
+    args: list[str],
+    capture: pytest.CaptureFixture,
+    *,
+    cwd: Path | None = None,
+    env: Env | None = None,
+) -> CliRun:
     """``python -m MODULE ARGS`` in this process (see the module docstring); ``capture``:
     the test's ``capsys`` or ``capfd``, whose output so far is discarded."""
     capture.readouterr()
@@ -181,18 +194,31 @@ def run_module(module: str, args: list[str], capture: pytest.CaptureFixture, *,
     return CliRun(code, out, err)
 
 
-def run_module_subprocess(module: str, args: list[str], *, cwd: Path | None = None,
-                          env: Env | None = None, timeout: float = 600) -> CliRun:  # fmt: skip
+def run_module_subprocess(
+    module: str,
+    args: list[str],
+    *,
+    cwd: Path | None = None,
+    env: Env | None = None,
+    timeout: float = 600,
+) -> CliRun:
     """``python -m MODULE ARGS`` in a new process (``env`` on top of this one's)."""
     environ = {**os.environ, **(env or {})}
     environ = {k: v for k, v in environ.items() if v is not None}
-    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=cwd or REPO, env=environ,
-                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=cwd or REPO,
+        env=environ,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     return CliRun(proc.returncode, proc.stdout, proc.stderr)
 
 
-def run_cli(in_process: bool, module: str, args: list[str], capture: pytest.CaptureFixture,
-            **kwargs: Any) -> CliRun:  # fmt: skip
+def run_cli(
+    in_process: bool, module: str, args: list[str], capture: pytest.CaptureFixture, **kwargs: Any
+) -> CliRun:
     """:func:`run_module` (``in_process``) or :func:`run_module_subprocess` of the command."""
     if in_process:
         return run_module(module, args, capture, **kwargs)
@@ -229,8 +255,10 @@ def _restore_registries(saved: dict[str, Any], where: Path) -> None:
     from disa_iql.algorithms import ALGORITHMS
     from disa_iql.penalties import PENALTY_REGISTRY
 
-    for registry, entries in ((ALGORITHMS, saved["algorithms"]),
-                              (PENALTY_REGISTRY, saved["penalties"])):  # fmt: skip
+    for registry, entries in (
+        (ALGORITHMS, saved["algorithms"]),
+        (PENALTY_REGISTRY, saved["penalties"]),
+    ):
         registry.clear()
         registry.update(entries)
     ConfigStore.instance().repo = copy.deepcopy(saved["config_store"])

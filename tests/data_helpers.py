@@ -10,9 +10,11 @@ TINY_DATASET = {"n_episodes": 32, "max_steps": 20, "num_envs": 8, "seed": 0}
 
 
 def make_tiny_dataset(
-    path: Path, goal_region: str = "full", radius_range: tuple[float, float] = (0.3, 0.8),
+    path: Path,
+    goal_region: str = "full",
+    radius_range: tuple[float, float] = (0.3, 0.8),
     **overrides,
-) -> Path:  # fmt: skip
+) -> Path:
     """Write a small scripted-controller dataset at ``path`` (about a second)."""
     from disa_iql.data import generate_dataset, scripted_source
 

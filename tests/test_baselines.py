@@ -38,9 +38,16 @@ def test_every_variant_is_a_run_directory_of_its_own():
     for algo, variants in baselines.VARIANTS.items():
         assert variants[0][:2] == ("defaults", ())
         with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-            dirs = [run_subdir(resolved(compose("train", overrides=[f"algo={algo}", "task=ood",
-                                                                    "experiment=laptop", *o])))
-                    for _, o, _, _ in variants]  # fmt: skip
+            dirs = [
+                run_subdir(
+                    resolved(
+                        compose(
+                            "train", overrides=[f"algo={algo}", "task=ood", "experiment=laptop", *o]
+                        )
+                    )
+                )
+                for _, o, _, _ in variants
+            ]
         assert len(set(dirs)) == len(dirs) and len({v[0] for v in variants}) == len(variants)
 
 
@@ -67,11 +74,22 @@ def test_bootstrap_diff_by_hand():
 def _fake_run(path: Path, seed: int, success: float, ess: float) -> Run:
     """A finished run directory with logged weight diagnostics, and its record."""
     path.mkdir(parents=True)
-    metrics = {"success_rate": success, "seen_success_rate": min(1.0, success + 0.1),
-               "unseen_success_rate": success - 0.1, "average_return": 40 * success,
-               "average_steps": 150 - 100 * success}  # fmt: skip
-    rows = [{"step": s, "weight_ess": 0.9 if s < 300 else ess, "weight_clipped": 0.0,
-             "value_mean": -1.0} for s in range(100, 500, 100)]  # fmt: skip
+    metrics = {
+        "success_rate": success,
+        "seen_success_rate": min(1.0, success + 0.1),
+        "unseen_success_rate": success - 0.1,
+        "average_return": 40 * success,
+        "average_steps": 150 - 100 * success,
+    }
+    rows = [
+        {
+            "step": s,
+            "weight_ess": 0.9 if s < 300 else ess,
+            "weight_clipped": 0.0,
+            "value_mean": -1.0,
+        }
+        for s in range(100, 500, 100)
+    ]
     (path / "metrics.json").write_text(json.dumps(rows))
     return Run(seed, path, metrics, [], 0.0, {"experiment": {"steps": 100}})
 
@@ -84,9 +102,12 @@ def test_report_of_synthetic_runs(tmp_path, monkeypatch):
     cells = {}
     for label, shift, ess in (("defaults", 0.0, 0.8), ("reward minmax", -0.2, 0.1)):
         for task, base in (("in_dist", 0.9), ("ood", 0.8)):
-            runs = [_fake_run(tmp_path / "runs" / label / task / str(seed), seed,
-                              base + shift + noise, ess)
-                    for seed, noise in enumerate((0.0, 0.02))]  # fmt: skip
+            runs = [
+                _fake_run(
+                    tmp_path / "runs" / label / task / str(seed), seed, base + shift + noise, ess
+                )
+                for seed, noise in enumerate((0.0, 0.02))
+            ]
             cells[(label, task, "iql")] = CellRuns(label, task, "iql", runs)
     r = Results(None, cells, 2000, tmp_path / "out")
     text = "\n".join(baselines.Baselines().report(r))

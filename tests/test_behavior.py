@@ -315,8 +315,9 @@ def short_episodes(mp: pytest.MonkeyPatch) -> None:
     from envs.factory import make_env
 
     mp.setattr(sac, "make_env", lambda settings, n, **kw: make_env(settings, n, **kw, max_steps=4))
-    mp.setattr(sac, "evaluate_policy", lambda p, n_goals: evaluate_policy(p, n_goals=n_goals,
-                                                                          max_steps=4))  # fmt: skip
+    mp.setattr(
+        sac, "evaluate_policy", lambda p, n_goals: evaluate_policy(p, n_goals=n_goals, max_steps=4)
+    )
 
 
 class Killed(Exception):
@@ -353,9 +354,14 @@ def killed_run(tmp_path_factory):
     def save_once(run_dir, tensors, buffers, info):
         if saved:
             raise Killed
-        saved.update(tensors=copy.deepcopy(tensors), info=copy.deepcopy(info), buffers={
-            name: (state_io.buffer_rows(b).clone(), b.writer.state_dict())
-            for name, b in buffers.items()})  # fmt: skip
+        saved.update(
+            tensors=copy.deepcopy(tensors),
+            info=copy.deepcopy(info),
+            buffers={
+                name: (state_io.buffer_rows(b).clone(), b.writer.state_dict())
+                for name, b in buffers.items()
+            },
+        )
         return save_state(run_dir, tensors, buffers, info)
 
     with pytest.MonkeyPatch.context() as mp:
@@ -508,8 +514,7 @@ def test_behavior_state_survives_torn_writes(killed_run, tmp_path, monkeypatch, 
     assert "\n" not in str(error.value) and "resume=false" in str(error.value)
 
 
-def test_behavior_cli_resumes_and_refuses_another_config(killed_run, tmp_path, capsys,
-                                                         monkeypatch):  # fmt: skip
+def test_behavior_cli_resumes_and_refuses_another_config(killed_run, tmp_path, capsys, monkeypatch):
     """The Hydra app: another config is refused in one line; the same one resumes and says
     so in its summary."""
     run = copied_run(killed_run, tmp_path)

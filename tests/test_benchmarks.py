@@ -25,8 +25,11 @@ def test_schedule_runs_longest_first_on_the_free_worker():
 def test_bench_stacking_prints_every_row():
     out = subprocess.run(
         [sys.executable, str(BENCH / "bench_stacking.py"), "--steps", "2", "--repeats", "1"],
-        capture_output=True, text=True, check=True, timeout=300,
-    ).stdout  # fmt: skip
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    ).stdout
     rows = [line for line in out.splitlines() if line.startswith("| fp32") or "bf16" in line]
     assert len([r for r in rows if r.startswith("|")]) == 4 and "| fp32 | 1 |" in out
 
@@ -36,8 +39,11 @@ def test_bench_stacked_training_prints_every_row():
     args = ["--seeds", "2", "--steps", "2", "--repeats", "1", "--algos", "IQL"]
     out = subprocess.run(
         [sys.executable, str(BENCH / "bench_stacked_training.py"), *args],
-        capture_output=True, text=True, check=True, timeout=300,
-    ).stdout  # fmt: skip
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    ).stdout
     rows = [line for line in out.splitlines() if line.startswith("| IQL |")]
     assert len(rows) == 4 and "| IQL | fp32 | 2 x 1 (one per run) |" in out
     assert "| IQL | fp32 | 2 stacked |" in out and rows[0].endswith("| 1.00x |")

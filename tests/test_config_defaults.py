@@ -39,8 +39,11 @@ def test_yaml_repeats_no_default_of_the_schema_it_extends(path):
     schema = _schema(group, parents[0]) if parents else None
     if schema is None:
         pytest.skip("extends no stored schema")
-    repeated = [k for k, v in raw.items()
-                if k not in ("defaults", "hydra") and k in schema and schema[k] == v]  # fmt: skip
+    repeated = [
+        k
+        for k, v in raw.items()
+        if k not in ("defaults", "hydra") and k in schema and schema[k] == v
+    ]
     assert not repeated, f"{path.name} repeats its schema's defaults for {repeated}"
 
 

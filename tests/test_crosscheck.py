@@ -237,8 +237,15 @@ def _context(**options):
         overrides = [f"study.{k}={v}" for k, v in options.items()]
         cfg = compose("reproduce", overrides=["study=crosscheck", *overrides])
     o = cfg.study
-    return Context(o, cfg.profile, list(o.tasks or cfg.profile.tasks), list(o.algos),
-                   list(o.seeds), "runs", ["runs"])  # fmt: skip
+    return Context(
+        o,
+        cfg.profile,
+        list(o.tasks or cfg.profile.tasks),
+        list(o.algos),
+        list(o.seeds),
+        "runs",
+        ["runs"],
+    )
 
 
 def test_d3rlpy_runs_are_found_by_their_settings_and_ours_are_the_tables_runs():
@@ -268,8 +275,17 @@ def _cell(arm, task, algo, success, unseen=None, rate=50.0):
         metrics = {"success_rate": s, "average_return": 10.0 * s, "average_steps": 100.0 - s}
         if unseen is not None:
             metrics |= {"unseen_success_rate": unseen[seed], "seen_success_rate": 1.0}
-        runs.append(Run(seed, Path(arm, task, algo, str(seed)), metrics, [], 400.0,
-                        {"d3rlpy_version": "2.8.1"}, steps=int(rate * 400)))  # fmt: skip
+        runs.append(
+            Run(
+                seed,
+                Path(arm, task, algo, str(seed)),
+                metrics,
+                [],
+                400.0,
+                {"d3rlpy_version": "2.8.1"},
+                steps=int(rate * 400),
+            )
+        )
     return CellRuns(arm, task, algo, runs)
 
 
@@ -286,13 +302,19 @@ def test_report_tables_and_verdicts(tmp_path):
     ctx = _context()
     r = Results(ctx, {(c.arm, c.task, c.algo): c for c in found}, 2000, tmp_path)
     lines = Crosscheck().report(r)
-    bc = [c.strip() for c in next(ln for ln in lines if ln.startswith("| in_dist | bc | 3 / 3 |"))
-          .strip("|").split("|")]  # fmt: skip
+    bc = [
+        c.strip()
+        for c in next(ln for ln in lines if ln.startswith("| in_dist | bc | 3 / 3 |"))
+        .strip("|")
+        .split("|")
+    ]
     assert bc[3].startswith("80.0 [") and bc[4] == "80.0 [80.0, 80.0]"
     assert bc[5:9] == ["-"] * 4 and bc[10] == "-"  # in_dist: no halves
     assert bc[9].startswith("+0.0 [") and bc[11] == "CI includes 0: not resolved"
-    iql = [c.strip() for c in next(ln for ln in lines if ln.startswith("| ood | iql |"))
-           .strip("|").split("|")]  # fmt: skip
+    iql = [
+        c.strip()
+        for c in next(ln for ln in lines if ln.startswith("| ood | iql |")).strip("|").split("|")
+    ]
     assert iql[3].startswith("70.0 [") and iql[5].startswith("50.0 [")  # ours, unseen half
     assert iql[6] == "70.0 [70.0, 70.0]" and iql[8] == "100.0 [100.0, 100.0]"
     assert iql[9].startswith("-20.0 [-30.0, ") and iql[11] == "CI excludes 0"

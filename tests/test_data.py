@@ -198,9 +198,17 @@ def test_missing_checkpoint_error_names_the_fix(tmp_path):
 # SUBPROCESS (slow): the same command in a new process; the in-process run is the fast check
 @pytest.mark.parametrize("in_process", [IN_PROCESS, SUBPROCESS])
 def test_generate_cli_writes_a_dataset(tmp_path, capsys, in_process):
-    args = ["generate", "dataset=ood", "behavior_source=scripted", "dataset.n_episodes=8",
-            "dataset.max_steps=10", "num_envs=4", "progress=false", f"out_dir={tmp_path / 'data'}",
-            f"hydra.run.dir={tmp_path / 'run'}"]  # fmt: skip
+    args = [
+        "generate",
+        "dataset=ood",
+        "behavior_source=scripted",
+        "dataset.n_episodes=8",
+        "dataset.max_steps=10",
+        "num_envs=4",
+        "progress=false",
+        f"out_dir={tmp_path / 'data'}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
     result = run_cli(in_process, "disa_iql.data", args, capsys, cwd=REPO)
     assert result.code == 0, result.err[-2000:]
     assert f"written to      {tmp_path / 'data' / 'ood'}" in result.out

@@ -43,10 +43,26 @@ REPLAY_EPISODES = [
 MEDIUM_META = {"env_steps": 40_000, "metrics": {"success_rate": 0.55}}
 #: metadata.json's entries before qualities existed
 EXPERT_KEYS = {
-    "format", "format_version", "name", "created", "code_version", "env", "behavior", "noise",
-    "seed", "num_envs", "n_episodes", "obs_dim", "act_dim", "normalization", "summary",
-    "timing", "n_transitions", "arrays", "complete",
-}  # fmt: skip
+    "format",
+    "format_version",
+    "name",
+    "created",
+    "code_version",
+    "env",
+    "behavior",
+    "noise",
+    "seed",
+    "num_envs",
+    "n_episodes",
+    "obs_dim",
+    "act_dim",
+    "normalization",
+    "summary",
+    "timing",
+    "n_transitions",
+    "arrays",
+    "complete",
+}
 
 
 def _episode_rows(goal: tuple[float, float], length: int, success: bool, gen) -> TensorDict:
@@ -105,8 +121,15 @@ def medium_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     directory = tmp_path_factory.mktemp("behavior") / "medium"
     torch.manual_seed(0)
     net = NetworkConfig(hidden_sizes=(32, 32))
-    meta = {"obs_dim": 11, "act_dim": 5, "hidden_sizes": [32, 32], "scale_lb": net.scale_lb,
-            "env": {"action_mode": "paper"}, "seed": 0, **MEDIUM_META}  # fmt: skip
+    meta = {
+        "obs_dim": 11,
+        "act_dim": 5,
+        "hidden_sizes": [32, 32],
+        "scale_lb": net.scale_lb,
+        "env": {"action_mode": "paper"},
+        "seed": 0,
+        **MEDIUM_META,
+    }
     save_policy(directory, make_actor(11, 5, net), meta)
     gen = torch.Generator().manual_seed(0)
     episodes = [_episode_rows(g, n, s, gen) for g, n, s in REPLAY_EPISODES]
@@ -151,9 +174,15 @@ def _recount(data: TensorDict) -> dict:
     values = list(returns.values())
     mean = sum(values) / len(values)
     std = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
-    return {"n_episodes": len(values), "n_transitions": len(episode),
-            "success_rate": sum(reached) / len(reached), "return_mean": mean,
-            "return_std": std, "return_min": min(values), "return_max": max(values)}  # fmt: skip
+    return {
+        "n_episodes": len(values),
+        "n_transitions": len(episode),
+        "success_rate": sum(reached) / len(reached),
+        "return_mean": mean,
+        "return_std": std,
+        "return_min": min(values),
+        "return_max": max(values),
+    }
 
 
 def _assert_statistics(ds) -> None:
@@ -201,9 +230,15 @@ def test_expert_default_is_unchanged(datasets):
 
 def test_medium_replay_keeps_every_episode_in_the_region(medium_dir, tmp_path, capsys):
     # the CLI in this process (cli_helpers.run_module), as `python -m disa_iql.data generate`
-    args = ["generate", "dataset=ood", "quality=medium_replay", f"medium.checkpoint={medium_dir}",
-            "progress=false", f"out_dir={tmp_path / 'data'}",
-            f"hydra.run.dir={tmp_path / 'run'}"]  # fmt: skip
+    args = [
+        "generate",
+        "dataset=ood",
+        "quality=medium_replay",
+        f"medium.checkpoint={medium_dir}",
+        "progress=false",
+        f"out_dir={tmp_path / 'data'}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
     result = run_cli(IN_PROCESS_RUN, "disa_iql.data", args, capsys, cwd=REPO)
     assert result.code == 0, result.err[-2000:]
     path = tmp_path / "data" / "ood-medium-replay"
@@ -321,8 +356,18 @@ def test_info_compares_qualities(datasets, tmp_path, capsys):
     result = run_cli(IN_PROCESS_RUN, "disa_iql.data", args, capsys, cwd=tmp_path)
     assert result.code == 0, result.err[-2000:]
     lines = result.out.splitlines()
-    assert lines[0].split() == ["name", "quality", "episodes", "transitions", "success",
-                                "return", "mean", "std", "min", "max"]  # fmt: skip
+    assert lines[0].split() == [
+        "name",
+        "quality",
+        "episodes",
+        "transitions",
+        "success",
+        "return",
+        "mean",
+        "std",
+        "min",
+        "max",
+    ]
     rows = {line.split()[0]: line.split() for line in lines[2:6]}
     assert set(rows) == set(names)
     for name in names:
@@ -352,7 +397,11 @@ def test_region_filter_drops_broken_episodes():
         ep.set("episode", torch.full((len(ep),), i))
     broken = episodes[2][1:]  # its first step was overwritten (a full replay buffer)
     kept, counts = episodes_in_region(torch.cat([*episodes[:2], broken]), "left", (0.3, 0.8))
-    assert counts == {"episodes_total": 2, "episodes_kept": 1, "episodes_incomplete": 1,
-                      "transitions_kept": len(episodes[0])}  # fmt: skip
+    assert counts == {
+        "episodes_total": 2,
+        "episodes_kept": 1,
+        "episodes_incomplete": 1,
+        "transitions_kept": len(episodes[0]),
+    }
     assert torch.equal(kept["observation"], episodes[0]["observation"])
     assert kept["episode"].tolist() == [0] * len(episodes[0])

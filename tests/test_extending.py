@@ -46,13 +46,13 @@ def plugin_dir(tmp_path_factory) -> Path:
 def plugin_env(plugin_dir) -> dict[str, str]:
     """The environment of a subprocess app that loads ``my_zoo``."""
     path = os.pathsep.join([str(plugin_dir), str(ROOT), os.environ.get("PYTHONPATH", "")])
-    return {**os.environ, "PYTHONPATH": path, "DISA_IQL_PLUGINS": "my_zoo",
-            "WANDB_SILENT": "true"}  # fmt: skip
+    return {**os.environ, "PYTHONPATH": path, "DISA_IQL_PLUGINS": "my_zoo", "WANDB_SILENT": "true"}
 
 
 def _run(args: list[str], env: dict[str, str], cwd: Path) -> str:
-    proc = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=900)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
+    )
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output[-4000:]
     return output
@@ -81,12 +81,24 @@ def test_user_algorithm_and_task_train_from_the_command_line(
     plugin_dir, plugin_env, tiny_dataset, tmp_path, capsys, monkeypatch, in_process
 ):
     sweep = tmp_path / "sweep"
-    args = ["-m", "algo=td3", "task=ood_unseen", f"task.dataset={tiny_dataset}", *COMMON,
-            "task.goal_region=full", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    args = [
+        "-m",
+        "algo=td3",
+        "task=ood_unseen",
+        f"task.dataset={tiny_dataset}",
+        *COMMON,
+        "task.goal_region=full",
+        f"hydra.sweep.dir={sweep}",
+    ]
     if in_process:  # joblib's launcher runs a single job at a time in this process
         with plugin_loaded(plugin_dir, "my_zoo", monkeypatch):
-            result = run_module("disa_iql.train", [*args, "hydra.launcher.n_jobs=1"], capsys,
-                                cwd=tmp_path, env={"WANDB_SILENT": "true"})  # fmt: skip
+            result = run_module(
+                "disa_iql.train",
+                [*args, "hydra.launcher.n_jobs=1"],
+                capsys,
+                cwd=tmp_path,
+                env={"WANDB_SILENT": "true"},
+            )
         assert result.code == 0, result.output[-4000:]
     else:
         _run(["-m", "disa_iql.train", *args], plugin_env, tmp_path)
@@ -169,10 +181,18 @@ def test_user_penalty_trains_from_the_command_line(plugin_env, tiny_dataset, tmp
 
 @pytest.mark.slow  # a smoke reproduction; the command-line runs above are the fast check
 def test_user_algorithm_and_penalty_appear_in_the_smoke_report(plugin_env, tmp_path):
-    args = ["-m", "disa_iql.reproduce", "profile=smoke", "profile.algos=[bc,td3,disa_iql]",
-            "profile.penalty=inverse_count", "profile.seeds=[0]",
-            f"profile.data_dir={tmp_path / 'data'}", f"runs_dir={tmp_path / 'runs'}",
-            f"profile.results_dir={tmp_path / 'results'}", "n_jobs=2"]  # fmt: skip
+    args = [
+        "-m",
+        "disa_iql.reproduce",
+        "profile=smoke",
+        "profile.algos=[bc,td3,disa_iql]",
+        "profile.penalty=inverse_count",
+        "profile.seeds=[0]",
+        f"profile.data_dir={tmp_path / 'data'}",
+        f"runs_dir={tmp_path / 'runs'}",
+        f"profile.results_dir={tmp_path / 'results'}",
+        "n_jobs=2",
+    ]
     output = _run(args, plugin_env, tmp_path)
     assert "algo=bc,td3" in output and "algo=disa_iql penalty=inverse_count" in output
     report = (tmp_path / "results" / "tables" / "REPORT.md").read_text()

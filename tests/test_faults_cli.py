@@ -203,8 +203,9 @@ def _tmpfs(path: Path, options: str):
     """Mount a tmpfs with ``options`` at ``path`` for a test (skips where that is not
     permitted), then unmount it."""
     path.mkdir()
-    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                           capture_output=True, text=True)  # fmt: skip
+    mount = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True
+    )
     if mount.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here (needs root): {mount.stderr.strip()}")
     try:
@@ -227,9 +228,19 @@ def read_only_dir(tmp_path: Path):
 
 @pytest.mark.slow  # a generation subprocess
 def test_generation_on_a_full_disk_is_one_line_and_leaves_nothing(small_disk, tmp_path):
-    command = [sys.executable, "-m", "disa_iql.data", "generate", "behavior_source=scripted",
-               "dataset.n_episodes=200", "dataset.max_steps=20", "num_envs=8", "progress=false",
-               f"out_dir={small_disk}", f"hydra.run.dir={tmp_path / 'log'}"]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "disa_iql.data",
+        "generate",
+        "behavior_source=scripted",
+        "dataset.n_episodes=200",
+        "dataset.max_steps=20",
+        "num_envs=8",
+        "progress=false",
+        f"out_dir={small_disk}",
+        f"hydra.run.dir={tmp_path / 'log'}",
+    ]
     proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr[-3000:]  # not 135 (SIGBUS)
     assert proc.stderr.startswith(f"error: cannot write the dataset {small_disk / 'in_dist'}: ")
@@ -256,8 +267,14 @@ def test_a_plugin_module_that_does_not_exist_is_one_line(monkeypatch, capsys):
 @pytest.mark.slow  # a training app subprocess
 def test_a_missing_plugin_stops_the_training_app_in_one_line():
     env = {**os.environ, "DISA_IQL_PLUGINS": "no_such_zoo_module", "HYDRA_FULL_ERROR": "0"}
-    proc = subprocess.run([sys.executable, "-m", "disa_iql.train"], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "disa_iql.train"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
     assert proc.stderr.startswith("error: plugin module 'no_such_zoo_module'")
 
@@ -317,9 +334,11 @@ def _finished_run(sweep: Path, results: str) -> Path:
 
 @pytest.mark.parametrize(
     "results, problem",
-    [('{"metrics": {"success_rate": 0.5, "avera', "unreadable"),
-     ('{"metrics": {"success_rate": NaN}}', r"metrics \{'success_rate': nan\} .* not finite")],
-)  # fmt: skip
+    [
+        ('{"metrics": {"success_rate": 0.5, "avera', "unreadable"),
+        ('{"metrics": {"success_rate": NaN}}', r"metrics \{'success_rate': nan\} .* not finite"),
+    ],
+)
 def test_a_report_over_a_damaged_results_json_names_the_file_and_run(tmp_path, results, problem):
     from disa_iql.errors import UserError
     from disa_iql.study.records import read_run

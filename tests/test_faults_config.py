@@ -48,8 +48,9 @@ BAD_VALUES = [
 
 
 @pytest.mark.parametrize(("algo", "override", "message"), BAD_VALUES)
-def test_invalid_hyperparameter_fails_before_any_work(tiny_dataset, tmp_path, algo, override,
-                                                      message):  # fmt: skip
+def test_invalid_hyperparameter_fails_before_any_work(
+    tiny_dataset, tmp_path, algo, override, message
+):
     cfg = compose_train(tiny_dataset, *override.split(), algo=algo)
     with pytest.raises(ConfigError) as err:
         run(cfg, tmp_path / "run")

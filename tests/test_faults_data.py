@@ -307,8 +307,9 @@ def test_cli_expected_errors_print_one_line(tmp_path, capsys, name, in_process):
     before = snapshot(tmp_path)
     hydra = ["behavior_source=scripted", f"hydra.run.dir={tmp_path}/run", "progress=false"]
     argv = [a.format(tmp=tmp_path) for a in args] + (hydra if args[0] == "generate" else [])
-    result = run_cli(in_process, "disa_iql.data", argv, capsys, cwd=REPO,
-                     env={"HYDRA_FULL_ERROR": None})  # fmt: skip
+    result = run_cli(
+        in_process, "disa_iql.data", argv, capsys, cwd=REPO, env={"HYDRA_FULL_ERROR": None}
+    )
     lines = result.err.strip().splitlines()
     assert result.code == 2, result.err
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines

@@ -73,9 +73,14 @@ class FakeEnv(gym.Env):
 
 
 def fake_dataset(
-    root: Path, dataset_id: str, env_id: str = "Fake-v0", low: float = -5.0, high: float = 5.0,
-    goal: tuple[float, float] | None = None, goal_infos: np.ndarray | None = None,
-) -> None:  # fmt: skip
+    root: Path,
+    dataset_id: str,
+    env_id: str = "Fake-v0",
+    low: float = -5.0,
+    high: float = 5.0,
+    goal: tuple[float, float] | None = None,
+    goal_infos: np.ndarray | None = None,
+) -> None:
     """Two 6-step episodes of ``FakeEnv`` (recorded as ``env_id``): random observations,
     actions uniform in [low, high]; ``goal``: the first observations' (dx, dy);
     ``goal_infos``: infos ``goal`` [7, 2] of each episode (default: no infos)."""
@@ -204,8 +209,9 @@ def test_a_broken_export_is_reported_and_replaced_with_overwrite(
     h5 = path / "data" / "main_data.hdf5"
     h5.write_bytes(h5.read_bytes()[: h5.stat().st_size // 2])
     back = tmp_path / "back"
-    err = one_line_error(["import-minari", DATASET_ID, "--out", str(back), "--root", str(root)],
-                         capsys)  # fmt: skip
+    err = one_line_error(
+        ["import-minari", DATASET_ID, "--out", str(back), "--root", str(root)], capsys
+    )
     assert f"{path}: the Minari dataset {DATASET_ID!r} is broken" in err and "--overwrite" in err
     export = ["export-minari", str(tiny_dataset), "--id", DATASET_ID, "--root", str(root)]
     err = one_line_error(export, capsys)

@@ -38,9 +38,15 @@ from disa_iql.train.loop import Diverged, SimulatedFailure
 
 #: a BC run of 40 steps, a checkpoint and a loss row every 10, no periodic evaluation, a final
 #: one of two short episodes
-SHORT = ("experiment.steps=40", "experiment.checkpoint_interval=10", "experiment.log_interval=10",
-         "experiment.eval_interval=1000", "experiment.eval_goals=2",
-         "experiment.final_eval_goals=2", "experiment.eval_max_steps=5")  # fmt: skip
+SHORT = (
+    "experiment.steps=40",
+    "experiment.checkpoint_interval=10",
+    "experiment.log_interval=10",
+    "experiment.eval_interval=1000",
+    "experiment.eval_goals=2",
+    "experiment.final_eval_goals=2",
+    "experiment.eval_max_steps=5",
+)
 
 
 def short(dataset: Path, *overrides: str, algo: str = "bc"):
@@ -92,8 +98,13 @@ def test_resume_after_regeneration_is_refused_then_retrained(dataset, regenerate
     with pytest.raises(ConfigError) as info:
         run(short(dataset), run_dir)
     message = one_line(info.value)
-    for part in (str(dataset), old["sha256"][:12], new["sha256"][:12], "retrain=true",
-                 "new run directory"):  # fmt: skip
+    for part in (
+        str(dataset),
+        old["sha256"][:12],
+        new["sha256"][:12],
+        "retrain=true",
+        "new run directory",
+    ):
         assert part in message
     assert load_checkpoint(run_dir / "checkpoints" / LATEST)["step"] == 20  # untouched
     capsys.readouterr()
@@ -210,12 +221,18 @@ def test_temporaries_of_dead_writers_are_removed_at_start(tiny_dataset, tmp_path
     run_dir, dead = tmp_path / "run", _dead_pid()
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        stale = [_temporary_of(run_dir / "checkpoints" / name, dead)
-                 for name in (LATEST, f"{LATEST}.sha256", f"{PREVIOUS}.sha256")]  # fmt: skip
-        stale += [_temporary_of(run_dir / "metrics.csv", dead),
-                  _temporary_of(run_dir / "eval" / "metrics.json", dead)]  # fmt: skip
-        kept = [_temporary_of(run_dir / "checkpoints" / LATEST, live.pid),  # a live writer's
-                _temporary_of(run_dir / "notes.txt", dead)]  # not an app's file  # fmt: skip
+        stale = [
+            _temporary_of(run_dir / "checkpoints" / name, dead)
+            for name in (LATEST, f"{LATEST}.sha256", f"{PREVIOUS}.sha256")
+        ]
+        stale += [
+            _temporary_of(run_dir / "metrics.csv", dead),
+            _temporary_of(run_dir / "eval" / "metrics.json", dead),
+        ]
+        kept = [
+            _temporary_of(run_dir / "checkpoints" / LATEST, live.pid),  # a live writer's
+            _temporary_of(run_dir / "notes.txt", dead),
+        ]  # not an app's file
         capsys.readouterr()
         run(short(tiny_dataset, "experiment.steps=10"), run_dir)
     finally:
@@ -284,12 +301,16 @@ def _fail_writes(monkeypatch, module, name: str, when, code: int = errno.ENOSPC)
     monkeypatch.setattr(module, name, failing)
 
 
-def test_a_full_disk_at_a_checkpoint_is_one_line_and_keeps_both(tiny_dataset, tmp_path,
-                                                                monkeypatch):  # fmt: skip
+def test_a_full_disk_at_a_checkpoint_is_one_line_and_keeps_both(
+    tiny_dataset, tmp_path, monkeypatch
+):
     run_dir, saved = tmp_path / "run", []
-    _fail_writes(monkeypatch, ckpt, "_write_fsynced",
-                 lambda p: p.name.startswith(f"{LATEST}.") and saved.append(p) is None
-                 and len(saved) > 6)  # the 4th checkpoint (two files per save)  # fmt: skip
+    _fail_writes(
+        monkeypatch,
+        ckpt,
+        "_write_fsynced",
+        lambda p: p.name.startswith(f"{LATEST}.") and saved.append(p) is None and len(saved) > 6,
+    )  # the 4th checkpoint (two files per save)
     with pytest.raises(UserError) as info:
         run(short(tiny_dataset), run_dir)
     message = one_line(info.value)
@@ -371,8 +392,9 @@ def test_dot_names_are_refused(tiny_dataset, tmp_path, key, name):
         run(short(tiny_dataset, f"{key}={name}"), tmp_path / "run")
 
 
-@pytest.mark.parametrize("planted", ["config.yaml", "metrics.csv", LOCK_FILE, "eval",
-                                     f"checkpoints/{LATEST}"])  # fmt: skip
+@pytest.mark.parametrize(
+    "planted", ["config.yaml", "metrics.csv", LOCK_FILE, "eval", f"checkpoints/{LATEST}"]
+)
 def test_a_symlink_planted_in_the_run_directory_is_not_followed(tiny_dataset, tmp_path, planted):
     target, run_dir = tmp_path / "victim", tmp_path / "run"
     target.write_text("precious")
@@ -397,8 +419,10 @@ def test_the_lock_is_never_opened_through_a_link(tmp_path):
 
 @pytest.mark.slow
 def test_cli_divergence_is_one_line(tiny_dataset, tmp_path):
-    args = [*tiny_overrides(tiny_dataset, *SHORT, "experiment.learning_rate=1e10", algo="iql"),
-            f"hydra.run.dir={tmp_path / 'run'}"]  # fmt: skip
+    args = [
+        *tiny_overrides(tiny_dataset, *SHORT, "experiment.learning_rate=1e10", algo="iql"),
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
     proc = train_cli(args, tmp_path, full_error=False)
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 2, out

@@ -24,12 +24,30 @@ from disa_iql.runinfo import cpu_model
 FIXTURE = Path(__file__).resolve().parent / "data" / "golden_smoke.json"
 #: (algorithm, penalty or None): every algorithm, and DiSA-IQL with a count, a value-unit, a
 #: gradient-based and no penalty
-SPECS = [("bc", None), ("cql", None), ("iql", None), ("disa_iql", "count"),
-         ("disa_iql", "tv"), ("disa_iql", "wasserstein"), ("disa_iql", "none")]  # fmt: skip
-RUN = ["device=cpu", "logger=csv", "algo.hidden_sizes=[32,32]", "experiment=smoke",
-       "experiment.progress=false", "experiment.steps=60", "experiment.batch_size=32",
-       "experiment.log_interval=20", "experiment.eval_interval=30", "experiment.eval_goals=4",
-       "experiment.final_eval_goals=8", "experiment.eval_max_steps=40", "seed=3"]  # fmt: skip
+SPECS = [
+    ("bc", None),
+    ("cql", None),
+    ("iql", None),
+    ("disa_iql", "count"),
+    ("disa_iql", "tv"),
+    ("disa_iql", "wasserstein"),
+    ("disa_iql", "none"),
+]
+RUN = [
+    "device=cpu",
+    "logger=csv",
+    "algo.hidden_sizes=[32,32]",
+    "experiment=smoke",
+    "experiment.progress=false",
+    "experiment.steps=60",
+    "experiment.batch_size=32",
+    "experiment.log_interval=20",
+    "experiment.eval_interval=30",
+    "experiment.eval_goals=4",
+    "experiment.final_eval_goals=8",
+    "experiment.eval_max_steps=40",
+    "seed=3",
+]
 
 
 def run_specs(dataset: Path, out: Path) -> dict[str, Any]:

@@ -25,8 +25,12 @@ def lint_imports(cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     return subprocess.run(
         [str(Path(sys.executable).parent / "lint-imports"), "--no-cache", "--no-logo"],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_the_import_layering_is_kept():
@@ -41,25 +45,33 @@ def test_the_import_layering_is_kept():
 # (file, appended code, the contract it breaks, a line of the report naming the import)
 INJECTIONS = {
     "envs imports train": (
-        "envs/physics.py", "import disa_iql.train\n", TOP, "- envs.physics -> disa_iql.train (l.",
+        "envs/physics.py",
+        "import disa_iql.train\n",
+        TOP,
+        "- envs.physics -> disa_iql.train (l.",
     ),
     "the dataset stack imports the learning stack": (
-        "disa_iql/data/__init__.py", "import disa_iql.algorithms\n", CORE,
+        "disa_iql/data/__init__.py",
+        "import disa_iql.algorithms\n",
+        CORE,
         "- disa_iql.data -> disa_iql.algorithms (l.",
     ),
     "a function-level import closes a cycle in train": (
-        "disa_iql/train/loop.py", "def _late():\n    import disa_iql.train.app\n", CYCLES,
+        "disa_iql/train/loop.py",
+        "def _late():\n    import disa_iql.train.app\n",
+        CYCLES,
         "- .loop -> .app (1 import)",
     ),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("case", INJECTIONS)
 def test_a_bad_import_breaks_the_contract(case, tmp_path):
     path, code, contract, line = INJECTIONS[case]
     for package in PACKAGES:
-        shutil.copytree(ROOT / package, tmp_path / package,
-                        ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+        shutil.copytree(
+            ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__")
+        )
     shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     with open(tmp_path / path, "a") as f:
         f.write("\n" + code)

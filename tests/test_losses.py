@@ -166,8 +166,11 @@ def test_public_term_methods_apply_the_penalty():
     loss = build(DiSAIQLLoss, nets, penalty=CountPenalty(alpha_0=5.0), total_steps=10)
     out = loss(batch.clone())
     plain = build(FusedIQLLoss, nets)(batch.clone())
-    for key, method in (("loss_actor", loss.actor_loss), ("loss_qvalue", loss.qvalue_loss),
-                        ("loss_value", loss.value_loss)):  # fmt: skip
+    for key, method in (
+        ("loss_actor", loss.actor_loss),
+        ("loss_qvalue", loss.qvalue_loss),
+        ("loss_value", loss.value_loss),
+    ):
         value, _ = method(batch.clone())
         assert torch.equal(value, out[key]), key
     assert not torch.equal(out["loss_actor"], plain["loss_actor"])

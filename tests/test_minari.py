@@ -95,8 +95,15 @@ def _torchrl_replay(root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     )
 
 
-TORCHRL_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
-                ("next", "terminated"), ("next", "truncated"), ("next", "done"))  # fmt: skip
+TORCHRL_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+    ("next", "done"),
+)
 
 
 def test_torchrl_minari_experience_replay_reads_the_export_offline(
@@ -130,8 +137,9 @@ def assert_torchrl_reads_our_values(theirs, tiny_dataset) -> None:
 def test_torchrl_minari_experience_replay_contents(
     tiny_dataset, minari_export, tmp_path, monkeypatch
 ):
-    assert_torchrl_reads_our_values(_torchrl_replay(minari_export, tmp_path, monkeypatch)[:],
-                                    tiny_dataset)  # fmt: skip
+    assert_torchrl_reads_our_values(
+        _torchrl_replay(minari_export, tmp_path, monkeypatch)[:], tiny_dataset
+    )
 
 
 def test_torchrl_reads_our_values_once_its_line_470_copies(
@@ -169,10 +177,15 @@ def _foreign(
         rng = np.random.default_rng(0)
         obs = rng.normal(size=(4, obs_dim)).astype(np.float32)
         obs[0, :2] = (0.5, 0.0)  # the first observation's (dx, dy): a goal in the annulus
-        episodes = [EpisodeBuffer(observations=obs,
-                                  actions=np.zeros((3, act_dim), np.float32),
-                                  rewards=rng.normal(size=3), terminations=np.zeros(3, bool),
-                                  truncations=np.array(truncations, bool))]  # fmt: skip
+        episodes = [
+            EpisodeBuffer(
+                observations=obs,
+                actions=np.zeros((3, act_dim), np.float32),
+                rewards=rng.normal(size=3),
+                terminations=np.zeros(3, bool),
+                truncations=np.array(truncations, bool),
+            )
+        ]
     else:
         episodes = [
             EpisodeBuffer(
@@ -181,7 +194,7 @@ def _foreign(
                 rewards=e.rewards,
                 terminations=e.terminations,
                 truncations=e.truncations,
-            )  # fmt: skip
+            )
             for e in source.iterate_episodes()
         ]
     with minari_root(root), pytest.warns(UserWarning):
@@ -231,8 +244,9 @@ def test_cli_export_import_and_one_line_errors(tiny_dataset, tmp_path, capsys, m
     out = capsys.readouterr().out
     n = open_dataset(tiny_dataset).n_episodes
     assert "read back by minari.load_dataset" in out and f"episodes        {n}" in out
-    data_main(["import-minari", "cli/tiny-v0", "--out", str(tmp_path / "back"), "--root",
-               str(root)])  # fmt: skip
+    data_main(
+        ["import-minari", "cli/tiny-v0", "--out", str(tmp_path / "back"), "--root", str(root)]
+    )
     assert "task.dataset=" in capsys.readouterr().out
     assert open_dataset(tmp_path / "back").n_episodes == n
     for argv in (

@@ -38,8 +38,9 @@ def test_calibration_is_the_batch_mean_penalty_at_step_0(tiny_dataset):
     config["algo"]["penalty"] = penalty_config("count", 1.0)
     torch.manual_seed(cfg.seed)
     algo = build_algorithm(RunMeta.from_dataset(config, ds), torch.device("cpu"))
-    buffer, _ = make_buffer(ds, algo, cfg, torch.device("cpu"),
-                            torch.Generator().manual_seed(cfg.seed))  # fmt: skip
+    buffer, _ = make_buffer(
+        ds, algo, cfg, torch.device("cpu"), torch.Generator().manual_seed(cfg.seed)
+    )
     by_hand = []
     for _ in range(3):
         n = buffer.sample()["visit_count"].clamp_min(1)
@@ -58,13 +59,22 @@ def test_points_put_every_kind_on_the_count_scale():
     means = {"count": 0.16, "tv": 0.016, "count_log1p": 0.22}
     points = scale_points(["count", "count_log1p", "tv"], [0.1, 3.0], means)
     alphas = {(k, s): a for k, s, a in points}
-    assert alphas == {("count", 0.1): 0.1, ("count", 3.0): 3.0, ("count_log1p", 0.1): 0.1,
-                      ("count_log1p", 3.0): 3.0, ("tv", 0.1): 1.0, ("tv", 3.0): 30.0}  # fmt: skip
+    assert alphas == {
+        ("count", 0.1): 0.1,
+        ("count", 3.0): 3.0,
+        ("count_log1p", 0.1): 0.1,
+        ("count_log1p", 3.0): 3.0,
+        ("tv", 0.1): 1.0,
+        ("tv", 3.0): 30.0,
+    }
     with pytest.raises(StudyError, match="unknown \\['hellinger'\\]"):
         scale_points(["hellinger"], [1.0], means)
     log1p = point_arm("count_log1p", 0.3, 0.3)
-    assert log1p.overrides == ("penalty=count", "algo.penalty.log1p=true",
-                               "algo.penalty.alpha_0=0.3")  # fmt: skip
+    assert log1p.overrides == (
+        "penalty=count",
+        "algo.penalty.log1p=true",
+        "algo.penalty.alpha_0=0.3",
+    )
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("train", overrides=["algo=disa_iql", *log1p.overrides])
     assert (cfg.algo.penalty.log1p, cfg.algo.penalty.alpha_0) == (True, 0.3)
@@ -77,8 +87,12 @@ def test_points_put_every_kind_on_the_count_scale():
 
 @pytest.mark.slow  # about a minute; the attribution smoke study runs by default
 def test_smoke_penalty_scale_study_end_to_end(tmp_path):
-    study = ("study=ablation", "study.penalties=[count]", "study.scales=[0.1,1]",
-             "study.scale_penalties=[count,tv]")  # fmt: skip
+    study = (
+        "study=ablation",
+        "study.penalties=[count]",
+        "study.scales=[0.1,1]",
+        "study.scale_penalties=[count,tv]",
+    )
     output = _reproduce(tmp_path, *study)
     results = tmp_path / "results" / "ablation"
     ablation = (results / "REPORT.md").read_text()
@@ -94,34 +108,52 @@ def test_smoke_penalty_scale_study_end_to_end(tmp_path):
     assert config["algo"]["penalty"]["alpha_0"] == tv_alpha
     # count at 0.1 is the ablation's count run: one run directory for both cells
     assert {r["run"] for r in runs if r["arm"] in ("count", "count 0.1")} == {
-        next(r["run"] for r in runs if r["arm"] == "count")}  # fmt: skip
+        next(r["run"] for r in runs if r["arm"] == "count")
+    }
     assert re.search(r"\| IQL \(reference\) \| - \| - \| \d", section)
     assert (results / "figures" / "penalty_scale.png").read_bytes()[:4] == b"\x89PNG"
     assert len(runs) == 1 + 1 + 4 and "disa_iql.train.calibrate" in output
 
 
 def _runs(rates: list[float], missing: list[int] = (), arm: str = "x") -> CellRuns:
-    runs = [Run(k, Path(arm, str(k)), {"success_rate": r, "unseen_success_rate": r}, [], 0.0, {})
-            for k, r in enumerate(rates)]  # fmt: skip
+    runs = [
+        Run(k, Path(arm, str(k)), {"success_rate": r, "unseen_success_rate": r}, [], 0.0, {})
+        for k, r in enumerate(rates)
+    ]
     return CellRuns(arm, "ood", "disa_iql", runs, list(missing))
 
 
 def _section(cells: dict[str, CellRuns], points: list[tuple], tmp_path: Path) -> list[str]:
     """The penalty-scale section of ``cells`` (``reference``: IQL's, the others by arm)."""
     options = OmegaConf.create({"algo": "disa_iql", "reference": "iql"})
-    calibration = {"mean_penalty_at_alpha_1": {"count": 0.16}, "batches": 2, "wall_s": 1.0,
-                   "machine": "m", "code_version": "v"}  # fmt: skip
-    ctx = Context(options, {}, ["ood"], ["disa_iql"], [0, 1, 2], "", [],
-                  data={"points": points, "calibration": calibration})  # fmt: skip
+    calibration = {
+        "mean_penalty_at_alpha_1": {"count": 0.16},
+        "batches": 2,
+        "wall_s": 1.0,
+        "machine": "m",
+        "code_version": "v",
+    }
+    ctx = Context(
+        options,
+        {},
+        ["ood"],
+        ["disa_iql"],
+        [0, 1, 2],
+        "",
+        [],
+        data={"points": points, "calibration": calibration},
+    )
     found = {(a, "ood", "iql" if a == "reference" else "disa_iql"): c for a, c in cells.items()}
     lines = Ablation().scale_section(Results(ctx, found, 1000, tmp_path))
     return [ln for ln in lines if ln.startswith(("|", "- "))]
 
 
 def test_partial_points_show_their_seeds_and_stay_out_of_the_reading(tmp_path):
-    cells = {"reference": _runs([0.90, 0.91, 0.92], arm="reference"),
-             "count 0.1": _runs([0.95, 0.96, 0.97], arm="a"),
-             "count 0.3": _runs([0.99], missing=[1, 2], arm="b")}  # fmt: skip
+    cells = {
+        "reference": _runs([0.90, 0.91, 0.92], arm="reference"),
+        "count 0.1": _runs([0.95, 0.96, 0.97], arm="a"),
+        "count 0.3": _runs([0.99], missing=[1, 2], arm="b"),
+    }
     lines = _section(cells, [("count", 0.1, 0.1), ("count", 0.3, 0.3)], tmp_path)
     assert lines[2].startswith("| IQL (reference) | - | - | 3 of 3 | 91.0 [")
     assert "| count | 0.3 | 0.3 | 1 of 3 | 99.0 | 99.0 | - |" in lines[4]  # one seed: no CI
@@ -137,14 +169,16 @@ def test_the_penalty_course_is_the_median_first_and_peak_logged_penalty(tmp_path
     for k, values in enumerate([[0.01, 2.0, 0.5], [0.03, 4.0, 0.0], [0.02, 9.0, 1.0]]):
         run_dir = tmp_path / f"seed{k}"
         run_dir.mkdir()
-        rows = [{"step": 100 * (i + 1), "penalty": v, "loss_actor": 1.0} for i, v in
-                enumerate(values)] + [{"step": 400, "eval_success_rate": 0.5}]  # fmt: skip
+        rows = [
+            {"step": 100 * (i + 1), "penalty": v, "loss_actor": 1.0} for i, v in enumerate(values)
+        ] + [{"step": 400, "eval_success_rate": 0.5}]
         (run_dir / "metrics.json").write_text(json.dumps(rows))
         runs.append(Run(k, run_dir, {"success_rate": 0.9, "unseen_success_rate": 0.8}, [], 0, {}))
     cell = CellRuns("kl 0.1", "ood", "disa_iql", runs)
     assert penalty_course(cell) == "0.02 -> 4"
     assert penalty_course(_runs([0.9])) == "-"  # no metrics.json: nothing logged
-    lines = _section({"reference": _runs([0.9], arm="reference"), "kl 0.1": cell},
-                     [("kl", 0.1, 2.5)], tmp_path)  # fmt: skip
+    lines = _section(
+        {"reference": _runs([0.9], arm="reference"), "kl 0.1": cell}, [("kl", 0.1, 2.5)], tmp_path
+    )
     assert lines[0].endswith("| P: first log -> peak (median) |")
     assert lines[3].endswith("| 0.02 -> 4 |") and lines[2].endswith("| - |")

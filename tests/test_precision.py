@@ -92,8 +92,11 @@ def test_an_update_with_emulated_gemms_follows_the_native_bf16_update(name):
     """Three steps on the same batches: emulated and native bf16 agree far more closely than
     either agrees with fp32 (the emulation is bf16 arithmetic, not fp32 in disguise)."""
     runs = {}
-    for label, dtype, emulate in (("fp32", None, None), ("native", BF16, False),
-                                  ("emulated", BF16, True)):  # fmt: skip
+    for label, dtype, emulate in (
+        ("fp32", None, None),
+        ("native", BF16, False),
+        ("emulated", BF16, True),
+    ):
         torch.manual_seed(0)
         algo = make_algorithm(_cfg(name), 7, 3)
         algo.emulate_bf16 = emulate
@@ -117,8 +120,7 @@ def test_emulation_is_chosen_on_a_cpu_without_bf16_units(monkeypatch):
     fp32, bf16, native = (make_algorithm(_cfg("iql"), 7, 3) for _ in range(3))
     bf16.matmul_dtype = native.matmul_dtype = BF16
     native.emulate_bf16 = False
-    assert (fp32.emulating_bf16, bf16.emulating_bf16, native.emulating_bf16) == (
-        False, True, False)  # fmt: skip
+    assert (fp32.emulating_bf16, bf16.emulating_bf16, native.emulating_bf16) == (False, True, False)
     monkeypatch.setattr(algorithms_base, "emulates_bf16", lambda device: False)
     bf16_on_amx = make_algorithm(_cfg("iql"), 7, 3)
     bf16_on_amx.matmul_dtype = BF16
@@ -140,8 +142,9 @@ def test_a_stacked_bf16_update_is_emulated_under_vmap():
 
 @pytest.mark.slow  # a whole run; the choice of the emulation is checked in-process above
 def test_a_bf16_run_records_how_its_gemms_ran(tiny_dataset, tmp_path):
-    results = run(compose_train(tiny_dataset, "experiment.precision=bf16", algo="bc"),
-                  tmp_path / "bf16")  # fmt: skip
+    results = run(
+        compose_train(tiny_dataset, "experiment.precision=bf16", algo="bc"), tmp_path / "bf16"
+    )
     expected = "fp32 kernels" if algorithms_base.emulates_bf16("cpu") else "native"
     assert results["bf16_gemms"] == expected
     assert "bf16_gemms" not in run(compose_train(tiny_dataset, algo="bc"), tmp_path / "fp32")

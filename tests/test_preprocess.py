@@ -47,8 +47,9 @@ def _returns_by_hand(ds) -> list[float]:
     return returns
 
 
-@pytest.mark.parametrize("mode", ["minmax", "scale", "authors", "authors_cql", "return_range",
-                                  "raw"])  # fmt: skip
+@pytest.mark.parametrize(
+    "mode", ["minmax", "scale", "authors", "authors_cql", "return_range", "raw"]
+)
 def test_reward_modes_by_hand(tiny_dataset, mode):
     ds = open_dataset(tiny_dataset)
     batch, raw = _batch(ds, Preprocess(reward=mode))
@@ -82,12 +83,15 @@ def _dataset(rewards: list[list[float]]) -> OfflineDataset:
     done[torch.tensor([len(e) for e in rewards]).cumsum(0) - 1] = True
     episode = torch.cat([torch.full((len(e),), k) for k, e in enumerate(rewards)])
     data = TensorDict(
-        {"observation": torch.zeros(n, 2), "action": torch.zeros(n, 1), "episode": episode,
-         "next": {"observation": torch.zeros(n, 2), "reward": reward, "done": done}},
+        {
+            "observation": torch.zeros(n, 2),
+            "action": torch.zeros(n, 1),
+            "episode": episode,
+            "next": {"observation": torch.zeros(n, 2), "reward": reward, "done": done},
+        },
         [n],
-    )  # fmt: skip
-    stats = NormStats([-1.0], [1.0], float(reward.min()), float(reward.max()), [0.0] * 2,
-                      [1.0] * 2)  # fmt: skip
+    )
+    stats = NormStats([-1.0], [1.0], float(reward.min()), float(reward.max()), [0.0] * 2, [1.0] * 2)
     return OfflineDataset(Path("in-memory"), {"normalization": stats.to_dict()}, data)
 
 
@@ -174,8 +178,11 @@ def test_observation_modes(tiny_dataset, mode):
 def test_invalid_modes_name_the_valid_ones(tiny_dataset):
     with pytest.raises(ValueError, match="minmax.*return_range"):
         Preprocess(reward="normalised")
-    for override in ("preprocess.reward=normalised", "preprocess.time_limit=bootstrap",
-                     "algo.policy_head=gaussian"):  # fmt: skip
+    for override in (
+        "preprocess.reward=normalised",
+        "preprocess.time_limit=bootstrap",
+        "algo.policy_head=gaussian",
+    ):
         with pytest.raises((ConfigCompositionException, OmegaConfBaseException)):
             compose_train(tiny_dataset, override, algo="iql")
 
@@ -219,8 +226,11 @@ def test_v1_checkpoint_loads_as_tanh_normal_on_raw_observations(tiny_dataset, tm
     statistics) evaluates exactly as the run it came from."""
     keys = ("steps", "log_interval", "eval_interval", "checkpoint_interval")
     short = [f"experiment.{key}={20 if key == 'steps' else 10}" for key in keys]
-    v1_settings = ["algo.policy_head=tanh_normal", "preprocess.observation=raw",
-                   "preprocess.reward=minmax"]  # fmt: skip
+    v1_settings = [
+        "algo.policy_head=tanh_normal",
+        "preprocess.observation=raw",
+        "preprocess.reward=minmax",
+    ]
     run(compose_train(tiny_dataset, *short, *v1_settings, algo="iql"), tmp_path / "run")
     path = tmp_path / "run" / "checkpoints" / LATEST
     policy, _, _ = load_policy(path, torch.device("cpu"))

@@ -98,8 +98,11 @@ def test_authors_cql_trains_through_the_app(tiny_dataset, tmp_path):
     backup and a Lagrange alpha' that grows from 1 in the logged metrics."""
     cfg = compose_train(tiny_dataset, "protocol=authors", algo="cql")
     results = run(cfg, tmp_path)
-    assert results["preprocess"] == {"observation": "raw", "reward": "authors_cql",
-                                     "time_limit": "terminal"}  # fmt: skip
+    assert results["preprocess"] == {
+        "observation": "raw",
+        "reward": "authors_cql",
+        "time_limit": "terminal",
+    }
     algo = OmegaConf.load(tmp_path / "config.yaml").algo
     assert algo.max_q_backup and algo.with_lagrange
     logged = [row["alpha_prime"] for row in results_rows(tmp_path) if "alpha_prime" in row]
@@ -110,10 +113,13 @@ def results_rows(run_dir: Path) -> list[dict]:
     return json.loads((run_dir / "metrics.json").read_text())
 
 
-@pytest.mark.parametrize(("algo", "switch", "expected"), [
-    ("iql", "reward", lambda r: (r + 1) / 2),
-    ("cql", "cql_reward", lambda r: r / 50),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("algo", "switch", "expected"),
+    [
+        ("iql", "reward", lambda r: (r + 1) / 2),
+        ("cql", "cql_reward", lambda r: r / 50),
+    ],
+)
 def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(
     tiny_dataset, algo, switch, expected
 ):
@@ -123,8 +129,9 @@ def test_reward_switch_alone_gives_the_authors_rewards_and_nothing_else(
     ds = open_dataset(tiny_dataset)
     batches = []
     for prep in (standard, flipped):
-        rb = ds.replay_buffer(64, generator=torch.Generator().manual_seed(0),
-                              preprocess=Preprocess.from_config(prep))  # fmt: skip
+        rb = ds.replay_buffer(
+            64, generator=torch.Generator().manual_seed(0), preprocess=Preprocess.from_config(prep)
+        )
         batches.append(rb.sample())
     base, authors = batches
     raw = ds.data[authors["index"]]
@@ -138,8 +145,9 @@ def test_time_limit_switch_alone_ends_the_bootstrap_at_time_outs(tiny_dataset):
     switch = next(s for s in SWITCHES if s.name == "time_limit")
     prep = _config("iql", "protocol=standard", *switch.authors)["preprocess"]
     ds = open_dataset(tiny_dataset)
-    rb = ds.replay_buffer(256, generator=torch.Generator().manual_seed(0),
-                          preprocess=Preprocess.from_config(prep))  # fmt: skip
+    rb = ds.replay_buffer(
+        256, generator=torch.Generator().manual_seed(0), preprocess=Preprocess.from_config(prep)
+    )
     batch = rb.sample()
     raw = ds.data[batch["index"]]
     expected = raw["next", "terminated"] | raw["next", "truncated"]
@@ -149,16 +157,17 @@ def test_time_limit_switch_alone_ends_the_bootstrap_at_time_outs(tiny_dataset):
 
 def test_q_function_switch_by_hand():
     nets, batch = make_nets(), make_batch(batch=16)
-    loss = build(FusedIQLLoss, nets, q_estimate="mean_online", qvalue_fit="ensemble_mean",
-                 reduction="none")  # fmt: skip
+    loss = build(
+        FusedIQLLoss, nets, q_estimate="mean_online", qvalue_fit="ensemble_mean", reduction="none"
+    )
     with torch.no_grad():  # perturb the online critics so online != target
         for p in loss.qvalue_network_params.values(True, True):
             p.add_(0.05 * torch.randn_like(p))
     out = loss(batch.clone())
     with torch.no_grad():
-        q = torch.stack([
-            _q(loss, params, batch) for params in loss.qvalue_network_params.unbind(0)
-        ])  # fmt: skip
+        q = torch.stack(
+            [_q(loss, params, batch) for params in loss.qvalue_network_params.unbind(0)]
+        )
         actor, _, value_net = nets
         v = value_net(batch.clone())["state_value"].squeeze(-1)
         next_v = value_net(batch["next"].clone())["state_value"].squeeze(-1)
@@ -213,16 +222,21 @@ def test_study_rows_and_their_runs():
     assert rows[-1].label == "standard, time_limit authors" and len(rows) == 2 + 2 * 6
     arms = [r.arm(["iql", "disa_iql"]) for r in rows]
     iql = {a.overrides_of("iql") for a in arms}
-    assert iql == {("protocol=authors",), ("protocol=standard",),
-                   ("protocol=authors", "preprocess.reward=scale"),
-                   ("protocol=authors", "preprocess.time_limit=truncation"),
-                   ("protocol=standard", "preprocess.reward=authors"),
-                   ("protocol=standard", "preprocess.time_limit=terminal")}  # fmt: skip
+    assert iql == {
+        ("protocol=authors",),
+        ("protocol=standard",),
+        ("protocol=authors", "preprocess.reward=scale"),
+        ("protocol=authors", "preprocess.time_limit=truncation"),
+        ("protocol=standard", "preprocess.reward=authors"),
+        ("protocol=standard", "preprocess.time_limit=terminal"),
+    }
     # one run per config: `authors` with the reward standard has the time limit of `standard`
     # with the time limit authors', and the reverse (4 configs, trained once each)
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        dirs = {run_subdir(resolved(compose("train", overrides=["algo=iql", "task=ood", *o])))
-                for o in iql}  # fmt: skip
+        dirs = {
+            run_subdir(resolved(compose("train", overrides=["algo=iql", "task=ood", *o])))
+            for o in iql
+        }
     assert len(dirs) == 4
     assert len({a.overrides_of("disa_iql") for a in arms}) == len(rows)
     with pytest.raises(ValueError, match="unknown \\['rewards'\\]"):
@@ -233,12 +247,17 @@ def _runs(row: Row, algo: str, success: list[float]) -> CellRuns:
     """Runs where the study finds them: those of the row's config (IQL's may be shared)."""
 
     def metrics(s: float) -> dict[str, float]:
-        return {"success_rate": s, "unseen_success_rate": s - 0.02, "average_return": 40 * s,
-                "average_steps": 150 - 100 * s}  # fmt: skip
+        return {
+            "success_rate": s,
+            "unseen_success_rate": s - 0.02,
+            "average_return": 40 * s,
+            "average_steps": 150 - 100 * s,
+        }
 
     where = Path(algo, *row.overrides(algo))
-    runs = [Run(seed, where / f"seed{seed}", metrics(s), [], 0.0, {})
-            for seed, s in enumerate(success)]  # fmt: skip
+    runs = [
+        Run(seed, where / f"seed{seed}", metrics(s), [], 0.0, {}) for seed, s in enumerate(success)
+    ]
     return CellRuns(row.label, "ood", algo, runs)
 
 
@@ -247,10 +266,12 @@ def test_reading_names_the_switch_that_carries_the_gain(tmp_path):
     temperature = next(s for s in SWITCHES if s.name == "actor_temperature")
     reward = next(s for s in SWITCHES if s.name == "reward")
     rows = [Row("authors"), Row("standard"), Row("authors", temperature), Row("authors", reward)]
-    values = [([0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),  # (IQL, DiSA-IQL) of each row
-              ([0.95, 0.96, 0.97], [0.95, 0.96, 0.97]),
-              ([0.90, 0.91, 0.92], [0.90, 0.91, 0.92]),
-              ([0.80, 0.85, 0.90], [0.87, 0.92, 0.97])]  # fmt: skip
+    values = [
+        ([0.90, 0.91, 0.92], [0.97, 0.98, 0.99]),  # (IQL, DiSA-IQL) of each row
+        ([0.95, 0.96, 0.97], [0.95, 0.96, 0.97]),
+        ([0.90, 0.91, 0.92], [0.90, 0.91, 0.92]),
+        ([0.80, 0.85, 0.90], [0.87, 0.92, 0.97]),
+    ]
     cells = {}
     for row, (iql, disa) in zip(rows, values, strict=True):
         for algo, v in (("iql", iql), ("disa_iql", disa)):
@@ -309,8 +330,9 @@ def _iql(**fields):
     from disa_iql.algorithms import make_algorithm
     from disa_iql.algorithms.iql import IQLConfig
 
-    cfg = OmegaConf.to_container(OmegaConf.structured(IQLConfig(hidden_sizes=[32, 32], **fields)),
-                                 enum_to_str=True)  # fmt: skip
+    cfg = OmegaConf.to_container(
+        OmegaConf.structured(IQLConfig(hidden_sizes=[32, 32], **fields)), enum_to_str=True
+    )
     torch.manual_seed(0)
     return make_algorithm(cfg, 11, 5)
 

@@ -22,8 +22,14 @@ RAY_INIT = [
 def test_ray_local_multirun_runs_two_jobs(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     sweep = tmp_path / "sweep"
-    args = ["-m", *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"), "seed=0,1",
-            "hydra/launcher=ray_local", *RAY_INIT, f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    args = [
+        "-m",
+        *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
+        "seed=0,1",
+        "hydra/launcher=ray_local",
+        *RAY_INIT,
+        f"hydra.sweep.dir={sweep}",
+    ]
     start = time.perf_counter()
     proc = train_cli(args, tmp_path)
     output = proc.communicate(timeout=900)[0]

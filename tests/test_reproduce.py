@@ -84,8 +84,12 @@ def test_paper_table_markdown_and_latex_hold_ours_and_the_paper(tmp_path):
 
 
 def test_reading_states_reproduced_and_not_reproduced_pairs(tmp_path):
-    success = {"bc": [0.90, 0.92, 0.94], "cql": [0.95, 0.96, 0.97], "iql": [0.50, 0.70, 0.60],
-               "disa_iql": [0.99, 1.0, 0.98]}  # fmt: skip
+    success = {
+        "bc": [0.90, 0.92, 0.94],
+        "cql": [0.95, 0.96, 0.97],
+        "iql": [0.50, 0.70, 0.60],
+        "disa_iql": [0.99, 1.0, 0.98],
+    }
     cells = [cell_runs("in_dist", algo, values) for algo, values in success.items()]
     text = "\n".join(reading(_results(cells, tmp_path), "in_dist", cells))
     assert "**4 of the paper's 6 pairwise success-rate orderings reproduced**, 4 of them" in text
@@ -118,8 +122,17 @@ def test_one_seed_cells_print_no_interval_and_resolve_nothing(tmp_path):
 def test_grid_progress_counts_the_jobs_of_every_multirun(monkeypatch, capsys):
     from disa_iql.study import runner
 
-    two_by_two = ["python", "-m", "disa_iql.train", "-m", "algo=bc,iql", "task=in_dist,ood",
-                  "seed=0", "seeds=[0,1,2]", "hydra/launcher=basic"]  # fmt: skip
+    two_by_two = [
+        "python",
+        "-m",
+        "disa_iql.train",
+        "-m",
+        "algo=bc,iql",
+        "task=in_dist,ood",
+        "seed=0",
+        "seeds=[0,1,2]",
+        "hydra/launcher=basic",
+    ]
     three = ["python", "-m", "disa_iql.train", "-m", "algo=disa_iql", "penalty=count,tv,kl"]
     assert (multirun_jobs(two_by_two), multirun_jobs(three)) == (4, 3)
     ran = []
@@ -169,9 +182,16 @@ def test_profiles_compose_into_one_training_multirun(profile):
         with pytest.raises(ConfigCompositionException, match="profile.seedz"):
             compose("reproduce", overrides=[f"profile={profile}", "profile.seedz=[0]"])
     p = cfg.profile
-    commands = training_commands(p, Path("runs"), "parallel", 2, tasks=list(p.tasks),
-                                 algos=list(p.algos), penalty=p.penalty,
-                                 seeds=list(p.seeds))  # fmt: skip
+    commands = training_commands(
+        p,
+        Path("runs"),
+        "parallel",
+        2,
+        tasks=list(p.tasks),
+        algos=list(p.algos),
+        penalty=p.penalty,
+        seeds=list(p.seeds),
+    )
     plain = [a for a in p.algos if a != "disa_iql"]
     swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
     assert swept == [f"algo={','.join(plain)}", "algo=disa_iql"]  # penalty= for DiSA only
@@ -193,8 +213,11 @@ def test_profiles_compose_into_one_training_multirun(profile):
 
 
 def _reproduce(tmp_path: Path, *args: str) -> str:
-    paths = [f"profile.data_dir={tmp_path / 'data'}", f"runs_dir={tmp_path / 'runs'}",
-             f"profile.results_dir={tmp_path / 'results'}"]  # fmt: skip
+    paths = [
+        f"profile.data_dir={tmp_path / 'data'}",
+        f"runs_dir={tmp_path / 'runs'}",
+        f"profile.results_dir={tmp_path / 'results'}",
+    ]
     command = [
         sys.executable,
         "-m",
@@ -204,8 +227,14 @@ def _reproduce(tmp_path: Path, *args: str) -> str:
         "n_jobs=2",
         *args,
     ]
-    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=900,
-                          env={**os.environ, "WANDB_SILENT": "true"})  # fmt: skip
+    proc = subprocess.run(
+        command,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "WANDB_SILENT": "true"},
+    )
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output[-4000:]
     return output
@@ -219,8 +248,11 @@ def _table_cells(report: str, title: str) -> list[str]:
 
 
 #: the title of each table of the tables study, and its LaTeX file
-TABLES = {"table1_in_dist": "Table I:", "table2_ood": "Table II:",
-          "table2_ood_halves": "Table II by"}  # fmt: skip
+TABLES = {
+    "table1_in_dist": "Table I:",
+    "table2_ood": "Table II:",
+    "table2_ood_halves": "Table II by",
+}
 
 
 def test_tiny_reproduction_end_to_end(tmp_path):
@@ -335,12 +367,24 @@ def test_laptop_schedule_sets_every_learning_rate_and_cql_fast_samples_ten_actio
 def test_algo_overrides_give_that_algo_a_multirun_of_its_own():
     load_builtin()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        p = compose("reproduce", overrides=[
-            "profile=default", '+profile.algo_overrides.cql_fast=["algo.precision=fp32"]',
-        ]).profile  # fmt: skip
-    commands = training_commands(p, Path("runs"), "parallel", 2, tasks=list(p.tasks),
-                                 algos=list(p.algos), penalty=p.penalty,
-                                 seeds=list(p.seeds), overrides=("protocol=authors",))  # fmt: skip
+        p = compose(
+            "reproduce",
+            overrides=[
+                "profile=default",
+                '+profile.algo_overrides.cql_fast=["algo.precision=fp32"]',
+            ],
+        ).profile
+    commands = training_commands(
+        p,
+        Path("runs"),
+        "parallel",
+        2,
+        tasks=list(p.tasks),
+        algos=list(p.algos),
+        penalty=p.penalty,
+        seeds=list(p.seeds),
+        overrides=("protocol=authors",),
+    )
     swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
     assert swept == ["algo=iql,bc", "algo=disa_iql", "algo=cql_fast"]
     assert [c[-1] for c in commands] == ["protocol=authors"] * 2 + ["algo.precision=fp32"]
@@ -352,9 +396,16 @@ def test_stack_seeds_gives_each_stackable_job_all_its_seeds():
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         p = compose("reproduce", overrides=["profile=default"]).profile
     assert p.stack_seeds  # the default profile's choice (BENCHMARKS.md)
-    commands = training_commands(p, Path("runs"), "parallel", 2, tasks=list(p.tasks),
-                                 algos=list(p.algos), penalty=p.penalty,
-                                 seeds=list(p.seeds))  # fmt: skip
+    commands = training_commands(
+        p,
+        Path("runs"),
+        "parallel",
+        2,
+        tasks=list(p.tasks),
+        algos=list(p.algos),
+        penalty=p.penalty,
+        seeds=list(p.seeds),
+    )
     swept = [next(a for a in c if a.startswith("algo=")) for c in commands]
     assert swept == ["algo=iql,bc", "algo=disa_iql", "algo=cql_fast"]  # CQL samples: alone
     for command in commands[:2]:
@@ -387,9 +438,16 @@ def test_report_only_without_runs_writes_nothing(tmp_path, what):
     results = tmp_path / "results"
     (results / what).mkdir(parents=True)
     (results / what / "REPORT.md").write_text("the committed report")
-    command = [sys.executable, "-m", "disa_iql.reproduce", "profile=smoke", f"what={what}",
-               f"runs_dir={tmp_path / 'empty'}", f"profile.results_dir={results}",
-               "report_only=true"]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "disa_iql.reproduce",
+        "profile=smoke",
+        f"what={what}",
+        f"runs_dir={tmp_path / 'empty'}",
+        f"profile.results_dir={results}",
+        "report_only=true",
+    ]
     proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode != 0 and "no finished run of this study under" in proc.stderr
     assert (results / what / "REPORT.md").read_text() == "the committed report"

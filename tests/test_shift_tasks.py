@@ -33,8 +33,9 @@ def _angles_radii(goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return angle, goals.norm(dim=-1)
 
 
-@pytest.mark.parametrize(("region", "radii", "sector"), [("quarter", (0.3, 0.8), 1),
-                                                          ("full", (0.3, 0.55), None)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("region", "radii", "sector"), [("quarter", (0.3, 0.8), 1), ("full", (0.3, 0.55), None)]
+)
 def test_shift_datasets_hold_goals_only_in_their_region(tmp_path, region, radii, sector):
     path = make_tiny_dataset(tmp_path / "ds", goal_region=region, radius_range=radii)
     ds = open_dataset(path)
@@ -107,8 +108,9 @@ def test_final_evaluation_splits_seen_and_unseen_goals():
     n_seen = int(seen.sum())
     total = m["seen_average_steps"] * n_seen + m["unseen_average_steps"] * (24 - n_seen)
     assert total / 24 == pytest.approx(m["average_steps"])
-    outer = evaluate_policy(policy, n_goals=8, max_steps=5, radius_range=(0.55, 0.8),
-                            seen=("full", (0.3, 0.55)))  # fmt: skip
+    outer = evaluate_policy(
+        policy, n_goals=8, max_steps=5, radius_range=(0.55, 0.8), seen=("full", (0.3, 0.55))
+    )
     assert "seen_success_rate" not in outer.metrics and "unseen_success_rate" in outer.metrics
 
 
@@ -117,14 +119,23 @@ def test_seen_unseen_from_the_metrics_and_for_runs_from_before_them():
     new = {"success_rate": 0.7, "seen_success_rate": 0.9, "unseen_success_rate": 0.6}
     assert seen_unseen(new, quarter) == new
     ood = {"goal_region": "left", "radius_range": [0.3, 0.8]}
-    old_ood = {"success_rate": 0.9, "left_success_rate": 0.95, "right_success_rate": 0.85,
-               "left_average_steps": 40.0}  # fmt: skip
-    assert seen_unseen(old_ood, ood) == {"success_rate": 0.9, "seen_success_rate": 0.95,
-                                         "unseen_success_rate": 0.85,
-                                         "seen_average_steps": 40.0}  # fmt: skip
+    old_ood = {
+        "success_rate": 0.9,
+        "left_success_rate": 0.95,
+        "right_success_rate": 0.85,
+        "left_average_steps": 40.0,
+    }
+    assert seen_unseen(old_ood, ood) == {
+        "success_rate": 0.9,
+        "seen_success_rate": 0.95,
+        "unseen_success_rate": 0.85,
+        "seen_average_steps": 40.0,
+    }
     full = {"goal_region": "full", "radius_range": [0.3, 0.8]}
-    assert seen_unseen({"success_rate": 0.99}, full) == {"success_rate": 0.99,
-                                                         "seen_success_rate": 0.99}  # fmt: skip
+    assert seen_unseen({"success_rate": 0.99}, full) == {
+        "success_rate": 0.99,
+        "seen_success_rate": 0.99,
+    }
     radial = {"goal_region": "full", "radius_range": [0.3, 0.55]}
     both = {"success_rate": 0.4, "unseen_success_rate": 0.4, "left_success_rate": 0.3}
     assert seen_unseen(both, radial) == {"success_rate": 0.4, "unseen_success_rate": 0.4}
@@ -165,8 +176,9 @@ def test_sector_and_difference_tables_by_hand(tmp_path):
 
 @pytest.mark.slow  # about a minute; the attribution smoke study runs by default
 def test_smoke_shifts_end_to_end(tmp_path):
-    output = _reproduce(tmp_path, "study=shifts", "profile.algos=[bc]",
-                        "study.tasks=[quarter,radial]")  # fmt: skip
+    output = _reproduce(
+        tmp_path, "study=shifts", "profile.algos=[bc]", "study.tasks=[quarter,radial]"
+    )
     results = tmp_path / "results" / "shifts"
     report = (results / "REPORT.md").read_text()
     assert "missing" not in report

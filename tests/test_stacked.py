@@ -32,8 +32,12 @@ DETERMINISTIC = {
 
 
 def _cfg(name: str) -> dict:
-    algo = {"disa_count": "disa_iql", "disa_wasserstein": "disa_iql", "disa_ensemble": "disa_iql",
-            "iql_sequential": "iql"}.get(name, name)  # fmt: skip
+    algo = {
+        "disa_count": "disa_iql",
+        "disa_wasserstein": "disa_iql",
+        "disa_ensemble": "disa_iql",
+        "iql_sequential": "iql",
+    }.get(name, name)
     cfg = OmegaConf.to_container(OmegaConf.structured(ALGORITHMS[algo].config))
     cfg.update(hidden_sizes=[32, 32], **DETERMINISTIC.get(name, {}))
     if algo == "cql":
@@ -113,8 +117,9 @@ def test_stacked_seeds_resume_from_their_member_checkpoints():
 
 def test_stacked_seeds_keep_independent_initialisations():
     stacked = StackedAlgorithm.of(_members("iql"))
-    weight = stacked.params.get(("actor_network_params", "module", "0", "module", "0", "0",
-                                 "weight"))  # fmt: skip
+    weight = stacked.params.get(
+        ("actor_network_params", "module", "0", "module", "0", "0", "weight")
+    )
     assert weight.shape[0] == len(SEEDS)
     assert not torch.equal(weight[0], weight[1])
 
@@ -223,8 +228,12 @@ def test_each_seed_of_a_job_has_the_run_directory_of_its_single_seed_run(tmp_pat
 @pytest.mark.slow  # the CLI: the summary callback lists every seed (seed_run_dirs above)
 def test_a_stacked_multirun_lists_every_seed_in_its_summary(tiny_dataset, tmp_path):
     sweep = tmp_path / "sweep"
-    args = ["-m", *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
-            "seeds=[0,1]", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    args = [
+        "-m",
+        *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
+        "seeds=[0,1]",
+        f"hydra.sweep.dir={sweep}",
+    ]
     output = train_cli(args, tmp_path).communicate(timeout=400)[0]
     with (sweep / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))

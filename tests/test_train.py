@@ -81,8 +81,10 @@ def test_ood_task_reports_each_half(ood_dataset, tmp_path):
     for part in ("seen_", "unseen_"):  # the data's region (x < 0) and the other half
         assert {f"{part}{m}" for m in METRICS} <= set(results["metrics"])
     rows = read_json(tmp_path / "metrics.json")
-    assert not any(k.startswith(("left_", "right_", "eval_left_", "eval_right_"))
-                   for k in [*results["metrics"], *(k for r in rows for k in r)])  # fmt: skip
+    assert not any(
+        k.startswith(("left_", "right_", "eval_left_", "eval_right_"))
+        for k in [*results["metrics"], *(k for r in rows for k in r)]
+    )
 
 
 SLOW_RESUMES = ("cql", "disa_iql", "disa_iql penalty=ensemble")
@@ -178,8 +180,10 @@ def test_wandb_offline_run(tiny_dataset, tmp_path, monkeypatch):
 def test_train_on_cuda(tiny_dataset, tmp_path, algo):
     """device=cuda: buffer, counts, losses and evaluation env on the GPU; resume works."""
     with pytest.raises(SimulatedFailure):
-        run(compose_train(tiny_dataset, "device=cuda", "experiment.fail_at_step=130", algo=algo),
-            tmp_path)  # fmt: skip
+        run(
+            compose_train(tiny_dataset, "device=cuda", "experiment.fail_at_step=130", algo=algo),
+            tmp_path,
+        )
     results = run(compose_train(tiny_dataset, "device=cuda", algo=algo), tmp_path)
     assert results["device"].startswith("cuda") and results["resumed_from"] == 100
     assert set(results["metrics"]) == METRICS

@@ -107,11 +107,17 @@ def _summary(sweep_dir: Path) -> list[dict[str, str]]:
         pytest.param(False, 2, id="subprocess", marks=pytest.mark.slow),
     ],
 )
-def test_joblib_multirun_over_two_penalties_writes_a_summary(tiny_dataset, tmp_path, capsys,
-                                                            in_process, n_jobs):  # fmt: skip
+def test_joblib_multirun_over_two_penalties_writes_a_summary(
+    tiny_dataset, tmp_path, capsys, in_process, n_jobs
+):
     sweep = tmp_path / "sweep"
-    args = ["-m", *tiny_overrides(tiny_dataset, *FEW_STEPS), "penalty=count,tv",
-            f"hydra.sweep.dir={sweep}", f"hydra.launcher.n_jobs={n_jobs}"]  # fmt: skip
+    args = [
+        "-m",
+        *tiny_overrides(tiny_dataset, *FEW_STEPS),
+        "penalty=count,tv",
+        f"hydra.sweep.dir={sweep}",
+        f"hydra.launcher.n_jobs={n_jobs}",
+    ]
     result = run_cli(in_process, "disa_iql.train", args, capsys, cwd=tmp_path, env=_env(True))
     rows = _summary(sweep)
     assert sorted(r["penalty"] for r in rows) == ["count", "tv"], result.output
@@ -140,8 +146,12 @@ def test_the_default_launcher_is_joblib_on_every_core():
 def test_submitit_local_launcher(tiny_dataset, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     sweep = tmp_path / "sweep"
-    args = ["-m", *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
-            "hydra/launcher=submitit", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    args = [
+        "-m",
+        *tiny_overrides(tiny_dataset, "experiment.steps=50", algo="bc"),
+        "hydra/launcher=submitit",
+        f"hydra.sweep.dir={sweep}",
+    ]
     output = train_cli(args, tmp_path).communicate(timeout=400)[0]
     rows = _summary(sweep)
     assert [(r["algo"], r["status"]) for r in rows] == [("bc", "ok")], output

@@ -52,8 +52,10 @@ class AlgoConfig:
     """Fields shared by every algorithm. Learning rates are Adam's, per network."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
-        "hidden_sizes": AT_LEAST_ONE, "lr_actor": POSITIVE, "total_steps": AT_LEAST_ONE,
-    }  # fmt: skip
+        "hidden_sizes": AT_LEAST_ONE,
+        "lr_actor": POSITIVE,
+        "total_steps": AT_LEAST_ONE,
+    }
 
     name: str = "???"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
@@ -68,9 +70,11 @@ class CriticConfig(AlgoConfig):
     """Fields of the actor-critic algorithms."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
-        "lr_qvalue": POSITIVE, "gamma": HALF_OPEN_UNIT, "tau": HALF_OPEN_UNIT,
+        "lr_qvalue": POSITIVE,
+        "gamma": HALF_OPEN_UNIT,
+        "tau": HALF_OPEN_UNIT,
         "num_qvalue_nets": AT_LEAST_ONE,
-    }  # fmt: skip
+    }
 
     lr_qvalue: float = 1e-4
     gamma: float = 0.99
@@ -119,10 +123,14 @@ class Algorithm:
     def bf16_settings(self) -> list[str]:
         """The config keys that give its update bf16 matmuls: ``experiment.precision``
         (``matmul_dtype``) and CQL's ``algo.precision``; empty in fp32."""
-        return [key for key, on in (
-            ("experiment.precision", self.matmul_dtype == torch.bfloat16),
-            ("algo.precision", getattr(self.loss, "precision", "") == "bf16"),
-        ) if on]  # fmt: skip
+        return [
+            key
+            for key, on in (
+                ("experiment.precision", self.matmul_dtype == torch.bfloat16),
+                ("algo.precision", getattr(self.loss, "precision", "") == "bf16"),
+            )
+            if on
+        ]
 
     @property
     def asks_bf16(self) -> bool:
@@ -142,8 +150,11 @@ class Algorithm:
         """Whether every float tensor of the loss module's state (networks, target networks,
         ``log_alpha``...) is finite: one ``isfinite`` over them all, flattened (a check at log
         and checkpoint steps, not per step)."""
-        floats = [t.detach().reshape(-1) for t in self.loss.state_dict().values()
-                  if isinstance(t, torch.Tensor) and t.is_floating_point()]  # fmt: skip
+        floats = [
+            t.detach().reshape(-1)
+            for t in self.loss.state_dict().values()
+            if isinstance(t, torch.Tensor) and t.is_floating_point()
+        ]
         return bool(torch.cat(floats).isfinite().all()) if floats else True
 
     def _autocast(self) -> AbstractContextManager:
@@ -182,8 +193,13 @@ class Algorithm:
             out.update(terms)
         else:
             out = self._forward(batch)
-            self._step(sum(value for key, value in out.items()
-                           if key.startswith("loss_") and key not in self.logged_only))  # fmt: skip
+            self._step(
+                sum(
+                    value
+                    for key, value in out.items()
+                    if key.startswith("loss_") and key not in self.logged_only
+                )
+            )
         return out
 
 
@@ -236,8 +252,12 @@ def register_algorithm(
     if spec.penalised:
         default_penalty = node.penalty.name
         node.penalty = MISSING  # filled by the penalty group (a typed merge needs it empty)
-        cs.store(group="penalty", name=name, node={"defaults": [default_penalty]},
-                 package=PENALTY_PACKAGE)  # fmt: skip
+        cs.store(
+            group="penalty",
+            name=name,
+            node={"defaults": [default_penalty]},
+            package=PENALTY_PACKAGE,
+        )
     cs.store(group="algo", name=name, node=node)
     return spec
 

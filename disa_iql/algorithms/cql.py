@@ -22,9 +22,13 @@ class CQLConfig(CriticConfig):
     keeps ``tanh_normal`` (as d3rlpy's and CORL's CQL do)."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
-        "lr_alpha": POSITIVE, "min_q_weight": NON_NEGATIVE, "num_random": AT_LEAST_ONE,
-        "temperature": POSITIVE, "alpha_init": POSITIVE, "lr_alpha_prime": POSITIVE,
-    }  # fmt: skip
+        "lr_alpha": POSITIVE,
+        "min_q_weight": NON_NEGATIVE,
+        "num_random": AT_LEAST_ONE,
+        "temperature": POSITIVE,
+        "alpha_init": POSITIVE,
+        "lr_alpha_prime": POSITIVE,
+    }
 
     name: str = "cql"
     policy_head: PolicyHead = PolicyHead.tanh_normal

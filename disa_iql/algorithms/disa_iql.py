@@ -36,8 +36,7 @@ def build_disa_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algori
     kwargs = dict(cfg["penalty"])
     penalty = make_penalty(kwargs.pop("name"), **kwargs)
     horizon = cfg["alpha_horizon"] or cfg["total_steps"]
-    algo = build_iql_loss(cfg, obs_dim, act_dim, DiSAIQLLoss, penalty=penalty,
-                          total_steps=horizon)  # fmt: skip
+    algo = build_iql_loss(cfg, obs_dim, act_dim, DiSAIQLLoss, penalty=penalty, total_steps=horizon)
     algo.schedules = (*algo.schedules, AlphaSchedule(algo.loss))
     add_penalty_networks(algo, cfg["lr_qvalue"])
     return algo

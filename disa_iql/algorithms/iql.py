@@ -41,8 +41,10 @@ class IQLConfig(CriticConfig):
     """docs/design.md section 5.5: expectile 0.7, inverse temperature 3, Adam 1e-4."""
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
-        "lr_value": POSITIVE, "expectile": OPEN_UNIT, "temperature": POSITIVE,
-    }  # fmt: skip
+        "lr_value": POSITIVE,
+        "expectile": OPEN_UNIT,
+        "temperature": POSITIVE,
+    }
 
     name: str = "iql"
     lr_value: float = 1e-4
@@ -54,9 +56,12 @@ class IQLConfig(CriticConfig):
 
 
 def build_iql_loss(
-    cfg: Mapping[str, Any], obs_dim: int, act_dim: int, loss_cls: type[FusedIQLLoss] = FusedIQLLoss,
+    cfg: Mapping[str, Any],
+    obs_dim: int,
+    act_dim: int,
+    loss_cls: type[FusedIQLLoss] = FusedIQLLoss,
     **loss_kwargs: Any,
-) -> Algorithm:  # fmt: skip
+) -> Algorithm:
     """An IQL-family algorithm: ``loss_cls`` (FusedIQLLoss or a subclass, built with
     ``loss_kwargs`` too) on fresh networks, one Adam group per network, a target updater."""
     nets = NetworkConfig.of_algo(cfg)
@@ -77,8 +82,15 @@ def build_iql_loss(
     optimizer = adam(loss, cfg, "actor", "qvalue", "value")
     order = getattr(cfg["update_order"], "name", cfg["update_order"])
     terms = ("loss_qvalue", "loss_value", "loss_actor") if order == "sequential" else ()
-    return Algorithm(cfg["name"], loss, optimizer, actor, (SoftUpdate(loss, tau=cfg["tau"]),),
-                     sequential_terms=terms, stackable=True)  # fmt: skip
+    return Algorithm(
+        cfg["name"],
+        loss,
+        optimizer,
+        actor,
+        (SoftUpdate(loss, tau=cfg["tau"]),),
+        sequential_terms=terms,
+        stackable=True,
+    )
 
 
 def build_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:

@@ -40,8 +40,11 @@ def stacked_keys(loss: nn.Module) -> list[NestedKey]:
     """The leaves of ``loss`` that differ between seeds: learned parameters and target
     networks (``target_*``)."""
     params = TensorDict.from_module(loss)
-    return [key for key, value in params.items(True, True)
-            if isinstance(value, nn.Parameter) or key[0].startswith("target_")]  # fmt: skip
+    return [
+        key
+        for key, value in params.items(True, True)
+        if isinstance(value, nn.Parameter) or key[0].startswith("target_")
+    ]
 
 
 class MemberOptimizer:
@@ -55,9 +58,13 @@ class MemberOptimizer:
         """The stacked optimiser's state dict with every per-parameter tensor at this seed's
         slice (scalar entries such as Adam's ``step`` are shared)."""
         full = self.stacked.optimizer.state_dict()
-        state = {i: {name: value[self.index] if torch.is_tensor(value) and value.ndim else value
-                     for name, value in entry.items()}
-                 for i, entry in full["state"].items()}  # fmt: skip
+        state = {
+            i: {
+                name: value[self.index] if torch.is_tensor(value) and value.ndim else value
+                for name, value in entry.items()
+            }
+            for i, entry in full["state"].items()
+        }
         return {"state": state, "param_groups": full["param_groups"]}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -84,15 +91,18 @@ class StackedAlgorithm(Algorithm):
         if len(kinds) != 1:
             raise ValueError("stacked seeds must be runs of one algorithm config")
         if not first.stackable:
-            raise ValueError(f"{first.name} is not stackable (Algorithm.stackable: its loss may "
-                             "draw random numbers, which vmap cannot draw per seed): train its "
-                             "seeds one per job (seed=0,1,2 in a multirun) instead of "
-                             "seeds=[...]")  # fmt: skip
+            raise ValueError(
+                f"{first.name} is not stackable (Algorithm.stackable: its loss may "
+                "draw random numbers, which vmap cannot draw per seed): train its "
+                "seeds one per job (seed=0,1,2 in a multirun) instead of "
+                "seeds=[...]"
+            )
         keys = stacked_keys(first.loss)
         leaves = [TensorDict.from_module(m.loss).select(*keys) for m in members]
         params = torch.stack([td.detach() for td in leaves]).contiguous()
-        params = params.apply(lambda t, p: nn.Parameter(t) if isinstance(p, nn.Parameter) else t,
-                              leaves[0])  # fmt: skip
+        params = params.apply(
+            lambda t, p: nn.Parameter(t) if isinstance(p, nn.Parameter) else t, leaves[0]
+        )
         for index, td in enumerate(leaves):
             for key in keys:
                 td.get(key).data = params.get(key).data[index]
@@ -128,9 +138,11 @@ class StackedAlgorithm(Algorithm):
         except RuntimeError as error:
             if "randomness" not in str(error):
                 raise
-            raise TypeError(f"{self.name}'s loss draws random numbers, so it cannot be stacked: "
-                            "build it with Algorithm(..., stackable=False) and train its seeds "
-                            "one per job") from error  # fmt: skip
+            raise TypeError(
+                f"{self.name}'s loss draws random numbers, so it cannot be stacked: "
+                "build it with Algorithm(..., stackable=False) and train its seeds "
+                "one per job"
+            ) from error
 
     def _step(self, loss: Tensor) -> None:
         """One optimiser step on the sum over seeds (each seed's gradient is its own)."""
@@ -151,10 +163,13 @@ class StackedAlgorithm(Algorithm):
                 values = [s["state"][i][name] for s in states]
                 if torch.is_tensor(value) and value.ndim:
                     stacked_state[i][name] = torch.stack(values)
-                elif any(not torch.equal(torch.as_tensor(v), torch.as_tensor(value))
-                         for v in values):  # fmt: skip
-                    raise ValueError(f"stacked seeds differ in optimiser {name!r}; resume them "
-                                     "from checkpoints of the same step")  # fmt: skip
+                elif any(
+                    not torch.equal(torch.as_tensor(v), torch.as_tensor(value)) for v in values
+                ):
+                    raise ValueError(
+                        f"stacked seeds differ in optimiser {name!r}; resume them "
+                        "from checkpoints of the same step"
+                    )
                 else:
                     stacked_state[i][name] = value
         self.optimizer.load_state_dict(
@@ -171,7 +186,9 @@ def _stacked_optimizer(first: Algorithm, params: TensorDictBase) -> torch.optim.
         try:
             stacked = [params.get(key_of[id(p)]) for p in group["params"]]
         except KeyError:
-            raise TypeError("the optimiser holds a tensor outside the loss's parameters; "
-                            "such an algorithm cannot be stacked") from None  # fmt: skip
+            raise TypeError(
+                "the optimiser holds a tensor outside the loss's parameters; "
+                "such an algorithm cannot be stacked"
+            ) from None
         groups.append({**{k: v for k, v in group.items() if k != "params"}, "params": stacked})
     return type(first.optimizer)(groups, **first.optimizer.defaults)

@@ -207,8 +207,10 @@ def train_behavior(
         losses, rows, resumed_from = state["losses"], state["metrics"], env_steps
         # the running episodes end with the reset below: new ids above every id used so far
         slot_episode = int(state["tensors"]["slot_episode"].max()) + 1 + torch.arange(cfg.n_envs)
-        print(f"resuming from {path} at env step {env_steps:,} (gradient step {grad_steps:,}); "
-              "the envs are reset")  # fmt: skip
+        print(
+            f"resuming from {path} at env step {env_steps:,} (gradient step {grad_steps:,}); "
+            "the envs are reset"
+        )
     metrics = MetricsTable(run_dir / "metrics.csv", rows)
     metrics.write()  # without the rows a killed run wrote after its state
 
@@ -217,11 +219,14 @@ def train_behavior(
     start = time.perf_counter() - 60 * wall_before
     finished = last_success is not None and _finished(cfg, last_success, wall_before, medium_step)
     if found is not None and (finished or env_steps >= cfg.total_env_steps):
-        print("the resumed run is complete (its total_env_steps, time budget or stopping rule "
-              "is reached): nothing to train; raise behavior.total_env_steps or "
-              "time_budget_min to continue it")  # fmt: skip
-    bar = tqdm(total=cfg.total_env_steps, initial=env_steps, desc=f"behaviour {cfg.name}",
-               unit="step")  # fmt: skip
+        print(
+            "the resumed run is complete (its total_env_steps, time budget or stopping rule "
+            "is reached): nothing to train; raise behavior.total_env_steps or "
+            "time_budget_min to continue it"
+        )
+    bar = tqdm(
+        total=cfg.total_env_steps, initial=env_steps, desc=f"behaviour {cfg.name}", unit="step"
+    )
     with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leave the loop after this iteration
         while env_steps < cfg.total_env_steps and not stop.signum and not finished:
             with torch.no_grad():
@@ -318,8 +323,9 @@ def train_behavior(
                     "metrics": metrics.rows,
                     "config": config,
                 }
-                state_io.save_state(run_dir, tensors, {"forward": forward, "backward": backward},
-                                    info)  # fmt: skip
+                state_io.save_state(
+                    run_dir, tensors, {"forward": forward, "backward": backward}, info
+                )
                 if _finished(cfg, success, elapsed_min, medium_step):
                     break
     bar.close()

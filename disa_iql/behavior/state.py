@@ -217,8 +217,12 @@ def load_state(run_dir: Path) -> tuple[dict[str, Any], Path] | None:
             continue
         if path.name == PREVIOUS:
             why = "damaged" if errors else "missing (a save interrupted between its renames)"
-            print(f"warning: resuming from {path} (env step {state['env_steps']}): "
-                  f"{run_dir / STATE} is {why}", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"warning: resuming from {path} (env step {state['env_steps']}): "
+                f"{run_dir / STATE} is {why}",
+                file=sys.stderr,
+                flush=True,
+            )
         return state, path
     if errors:
         raise CheckpointError(

@@ -244,9 +244,17 @@ def rollout_part(
         seed = int(torch.randint(2**31 - 1, (1,), generator=ctx.seeds))
         with torch.random.fork_rng(devices=[]):  # a sampling policy draws from torch's generator
             torch.manual_seed(seed)
-            collect(ctx.env, make_policy(ctx.env), n_episodes, sink, noise=noise,
-                    rng=ctx.noise_rng, chunk_transitions=ctx.chunk_transitions,
-                    progress=ctx.progress, stop=ctx.stop)  # fmt: skip
+            collect(
+                ctx.env,
+                make_policy(ctx.env),
+                n_episodes,
+                sink,
+                noise=noise,
+                rng=ctx.noise_rng,
+                chunk_transitions=ctx.chunk_transitions,
+                progress=ctx.progress,
+                stop=ctx.stop,
+            )
 
     record = {**source_identity(behavior), **(source or {}), "noise": asdict(noise)}
     return Part(name, write, n_episodes, env_kwargs, behavior, asdict(noise), record)
@@ -299,10 +307,17 @@ def generate_dataset(
     """
     part = rollout_part("expert", make_policy, n_episodes, behavior, {}, noise)
     return write_dataset(
-        path, [part], env_kwargs, {"name": "expert", "n_episodes_requested": n_episodes},
-        num_envs=num_envs, seed=seed, chunk_transitions=chunk_transitions, overwrite=overwrite,
-        progress=progress, name=name,
-    )  # fmt: skip
+        path,
+        [part],
+        env_kwargs,
+        {"name": "expert", "n_episodes_requested": n_episodes},
+        num_envs=num_envs,
+        seed=seed,
+        chunk_transitions=chunk_transitions,
+        overwrite=overwrite,
+        progress=progress,
+        name=name,
+    )
 
 
 def write_dataset(
@@ -340,8 +355,14 @@ def write_dataset(
     spans: list[tuple[int, int]] = []
     with DatasetWriter(path, overwrite=overwrite) as writer:
         with GracefulStop() as stop:  # Ctrl-C / SIGTERM: leaving the writer deletes the write
-            ctx = WriteContext(env, torch.Generator().manual_seed(int(seeds[1])), gen,
-                               chunk_transitions, progress, stop)  # fmt: skip
+            ctx = WriteContext(
+                env,
+                torch.Generator().manual_seed(int(seeds[1])),
+                gen,
+                chunk_transitions,
+                progress,
+                stop,
+            )
             n_written = 0
             for part in parts:
                 first_row, offset = writer.n_transitions, n_written
@@ -363,8 +384,14 @@ def write_dataset(
         records = []
         for part, (a, b) in zip(parts, spans, strict=True):
             summary = episode_summary(data[a:b])
-            records.append({"name": part.name, **part.source,
-                            "n_episodes": summary["n_episodes"], "summary": summary})  # fmt: skip
+            records.append(
+                {
+                    "name": part.name,
+                    **part.source,
+                    "n_episodes": summary["n_episodes"],
+                    "summary": summary,
+                }
+            )
         noises = [p.noise for p in parts]
         metadata = {
             "name": name or Path(path).name,

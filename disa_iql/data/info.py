@@ -184,18 +184,21 @@ def main(argv: list[str] | None = None) -> None:
     ``--debug``)."""
     parser = argparse.ArgumentParser(prog="python -m disa_iql.data info", description=__doc__)
     parser.add_argument(
-        "path", type=Path, nargs="+",
+        "path",
+        type=Path,
+        nargs="+",
         help="dataset directory (e.g. data/in_dist); several: compare them (data/ood data/ood-*)",
-    )  # fmt: skip
+    )
     parser.add_argument(
         "--png",
         type=Path,
         help="coverage figure of one dataset (default outputs/data/NAME_goals.png)",
     )
     parser.add_argument(
-        "--out", type=Path,
+        "--out",
+        type=Path,
         help="returns figure of several datasets (default FIRST_returns.png beside the first)",
-    )  # fmt: skip
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--no-checksums", action="store_true", help="skip the SHA-256 pass")
     parser.add_argument("--debug", action="store_true", help="full tracebacks of errors")

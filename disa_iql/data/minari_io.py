@@ -518,7 +518,7 @@ def _import_metadata(dataset_id: str, mds: Any, ours: dict | None, mode: str, en
             "algorithm_name": meta.get("algorithm_name"),
             "path": None,
             "sha256": None,
-        },  # fmt: skip
+        },
         "noise": {"std": None, "epsilon": None},
         "seed": None,
         "minari": source,
@@ -691,5 +691,7 @@ def main(command: str, argv: list[str]) -> None:
             ds = import_minari(
                 args.id, args.out, args.root, overwrite=args.overwrite, env_id=args.env_id
             )
-            print(f"imported Minari dataset {args.id!r} -> {ds.path}: {ds.n_episodes} episodes, "
-                  f"{len(ds)} transitions (train on it: task.dataset={ds.path})")  # fmt: skip
+            print(
+                f"imported Minari dataset {args.id!r} -> {ds.path}: {ds.n_episodes} episodes, "
+                f"{len(ds)} transitions (train on it: task.dataset={ds.path})"
+            )

@@ -54,8 +54,11 @@ class Preprocess:
     time_limit: str = "truncation"
 
     def __post_init__(self) -> None:
-        for key, valid in (("observation", OBSERVATION_MODES), ("reward", REWARD_MODES),
-                           ("time_limit", TIME_LIMIT_MODES)):  # fmt: skip
+        for key, valid in (
+            ("observation", OBSERVATION_MODES),
+            ("reward", REWARD_MODES),
+            ("time_limit", TIME_LIMIT_MODES),
+        ):
             if getattr(self, key) not in valid:
                 raise ValueError(
                     f"preprocess.{key}={getattr(self, key)!r} is not one of {', '.join(valid)}"

@@ -131,7 +131,7 @@ def dataset_env(cfg: DictConfig, source_env: dict) -> dict:
         "goal_region": ds.goal_region,
         "max_steps": ds.max_steps,
         **({"radius_range": tuple(ds.radius_range)} if "radius_range" in ds else {}),
-    }  # fmt: skip
+    }
 
 
 def _medium_dir(cfg: DictConfig) -> Path:
@@ -149,8 +149,15 @@ def _expert(cfg: DictConfig, n_episodes: int) -> Part:
     """The behaviour policy ``cfg.behavior``: deterministic actions plus ``cfg.noise``."""
     source = behavior_from_config(cfg.behavior)
     noise = ExplorationNoise(std=cfg.noise.std, epsilon=cfg.noise.epsilon)
-    return rollout_part("expert", source.make_policy, n_episodes, source.description,
-                        source.env_kwargs, noise, {"deterministic": True})  # fmt: skip
+    return rollout_part(
+        "expert",
+        source.make_policy,
+        n_episodes,
+        source.description,
+        source.env_kwargs,
+        noise,
+        {"deterministic": True},
+    )
 
 
 def _medium(cfg: DictConfig, n_episodes: int) -> Part:
@@ -159,8 +166,15 @@ def _medium(cfg: DictConfig, n_episodes: int) -> Part:
     deterministic = bool(cfg.medium.deterministic)
     source = checkpoint_source(_medium_dir(cfg), deterministic=deterministic)
     noise = ExplorationNoise(std=cfg.medium.noise.std, epsilon=cfg.medium.noise.epsilon)
-    return rollout_part("medium", source.make_policy, n_episodes, source.description,
-                        source.env_kwargs, noise, {"deterministic": deterministic})  # fmt: skip
+    return rollout_part(
+        "medium",
+        source.make_policy,
+        n_episodes,
+        source.description,
+        source.env_kwargs,
+        noise,
+        {"deterministic": deterministic},
+    )
 
 
 def episodes_in_region(

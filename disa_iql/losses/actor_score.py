@@ -61,8 +61,9 @@ def actor_score(actor: nn.Module) -> ScoreFn:
         return score
     if head == "gaussian_tanh_mean":
         (module,) = (m for m in actor.modules() if isinstance(m, TanhMeanStateFreeScale))
-        (key,) = (tuple(n.split(".")) for n, _ in actor.named_parameters()
-                  if n.endswith("log_std_param"))  # fmt: skip
+        (key,) = (
+            tuple(n.split(".")) for n, _ in actor.named_parameters() if n.endswith("log_std_param")
+        )
 
         def score(params: TensorDictBase, obs: Tensor, action: Tensor) -> Tensor:
             return gaussian_log_prob(

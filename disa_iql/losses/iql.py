@@ -76,8 +76,10 @@ class FusedIQLLoss(IQLLoss):
     def __init__(
         self, *args, q_estimate: str = "min_target", qvalue_fit: str = "per_member", **kwargs
     ) -> None:
-        for name, value, valid in (("q_estimate", q_estimate, self.Q_ESTIMATES),
-                                   ("qvalue_fit", qvalue_fit, self.QVALUE_FITS)):  # fmt: skip
+        for name, value, valid in (
+            ("q_estimate", q_estimate, self.Q_ESTIMATES),
+            ("qvalue_fit", qvalue_fit, self.QVALUE_FITS),
+        ):
             if value not in valid:
                 raise ValueError(f"{name}={value!r}; valid: {', '.join(valid)}")
         super().__init__(*args, **kwargs)

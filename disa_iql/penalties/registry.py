@@ -29,8 +29,9 @@ def register_penalty(cls: P) -> P:
     if name in PENALTY_REGISTRY and PENALTY_REGISTRY[name] is not cls:
         raise ValueError(f"penalty {name!r} is already registered")
     PENALTY_REGISTRY[name] = cls
-    ConfigStore.instance().store(group="penalty", name=name, node=cls.Config,
-                                 package=PENALTY_PACKAGE)  # fmt: skip
+    ConfigStore.instance().store(
+        group="penalty", name=name, node=cls.Config, package=PENALTY_PACKAGE
+    )
     return cls
 
 

@@ -15,7 +15,6 @@ from disa_iql.study.results import Results
 from disa_iql.study.spec import Metric
 
 
-
 def score_matrices(
     r: Results, cells: dict[tuple[str, Hashable, Hashable], CellRuns | None], metric: Metric
 ) -> dict[str, np.ndarray]:

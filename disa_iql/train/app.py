@@ -74,8 +74,15 @@ from disa_iql.train.seed_run import SeedRun
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 #: the files the app writes in a run directory (atomically: temporaries of these names)
-RUN_FILES = ("config.yaml", "config.json", "code_version.json", "metrics.csv", "metrics.json",
-             "results.json", "curves.png")  # fmt: skip
+RUN_FILES = (
+    "config.yaml",
+    "config.json",
+    "code_version.json",
+    "metrics.csv",
+    "metrics.json",
+    "results.json",
+    "curves.png",
+)
 #: the files of ``checkpoints/``
 CHECKPOINT_FILES = tuple(n + s for n in (LATEST, PREVIOUS) for s in ("", CHECKSUM_SUFFIX))
 #: the directories the app writes into (what is inside them is checked for links too)
@@ -140,8 +147,10 @@ def check_same_run(run_dir: Path, config: dict[str, Any], data: Data | None) -> 
     if data is None:
         return
     if DATASET_KEY not in saved:
-        print(f"note: {config_file} records no dataset identity (a run from before runs recorded "
-              f"it): taken to be of {data[0]}")  # fmt: skip
+        print(
+            f"note: {config_file} records no dataset identity (a run from before runs recorded "
+            f"it): taken to be of {data[0]}"
+        )
     check_same_data(config_file, saved.get(DATASET_KEY), data)
 
 
@@ -163,7 +172,7 @@ def finished_results(run_dir: Path, config: dict[str, Any], data: Data) -> dict[
 
 def resume_state(
     path: Path, cfg: DictConfig, config: dict[str, Any], data: Data
-) -> dict[str, Any] | None:  # fmt: skip
+) -> dict[str, Any] | None:
     """The checkpoint to continue from: ``path`` (``latest.pt``), else ``previous.pt`` beside
     it when ``path`` is damaged (:func:`load_resumable`), with its ``path`` added; ``None`` for
     a fresh run. Refuses a checkpoint of another config or of other ``data``."""
@@ -246,8 +255,11 @@ def reported_disk_errors(run_dirs: list[Path]) -> Iterator[None]:
 def remove_stale_temporaries(lock: RunLock, run_dir: Path) -> None:
     """Remove the temporaries that killed writers left in ``run_dir`` (``lock``: its lock,
     held), with a note of how many."""
-    removed = [path for sub, names in ATOMIC_FILES.items()
-               for path in lock.remove_stale_temporaries(run_dir / sub, names)]  # fmt: skip
+    removed = [
+        path
+        for sub, names in ATOMIC_FILES.items()
+        for path in lock.remove_stale_temporaries(run_dir / sub, names)
+    ]
     if removed:
         print(f"removed {len(removed)} temporary file(s) of killed runs in {run_dir}")
 
@@ -258,8 +270,10 @@ def clear_run(run_dir: Path) -> None:
     if gone := [p for p in paths if p.exists()]:
         for path in gone:
             path.unlink()
-        print(f"retrain=true: training {run_dir} again from step 0 (removed "
-              f"{', '.join(p.name for p in gone)})")  # fmt: skip
+        print(
+            f"retrain=true: training {run_dir} again from step 0 (removed "
+            f"{', '.join(p.name for p in gone)})"
+        )
 
 
 def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
@@ -277,8 +291,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     check_dataset_matches(cfg, metadata)
     seeds = list(cfg.seeds)
     runs = []
-    for seed, seed_dir in zip(seeds or [cfg.seed], seed_run_dirs(run_dir, cfg.seed, seeds),
-                              strict=True):  # fmt: skip
+    for seed, seed_dir in zip(
+        seeds or [cfg.seed], seed_run_dirs(run_dir, cfg.seed, seeds), strict=True
+    ):
         check_run_dir(seed_dir)
         seed_cfg = cfg.copy()
         seed_cfg.seed, seed_cfg.seeds = seed, []
@@ -339,8 +354,10 @@ def _train(
             f"steps {sorted(starts)} ({dirs}); resume them one per job (seed=<k>, no seeds=)"
         )
     ds = open_dataset(data[0])
-    seed_runs = [SeedRun.build(cfg, run_dir, config, ds, device, state)
-                 for _, cfg, run_dir, config, state in todo]  # fmt: skip
+    seed_runs = [
+        SeedRun.build(cfg, run_dir, config, ds, device, state)
+        for _, cfg, run_dir, config, state in todo
+    ]
     algo, stacked = seed_runs[0].algo, [r.cfg.seed for r in seed_runs]
     if len(seed_runs) > 1:
         algo = StackedAlgorithm.of([r.algo for r in seed_runs])

@@ -80,8 +80,11 @@ def mean_penalties(overrides: list[str], kinds: list[str], batches: int) -> dict
 def main(argv: list[str] | None = None) -> None:
     """``python -m disa_iql.train.calibrate``: writes ``--out`` (JSON) and prints the means."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--kinds", default=",".join(SCALE_KINDS),
-                        help=f"comma-separated, of {', '.join(SCALE_KINDS)}")  # fmt: skip
+    parser.add_argument(
+        "--kinds",
+        default=",".join(SCALE_KINDS),
+        help=f"comma-separated, of {', '.join(SCALE_KINDS)}",
+    )
     parser.add_argument("--batches", type=int, default=20)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("overrides", nargs="*", help="training overrides (after --)")
@@ -90,13 +93,20 @@ def main(argv: list[str] | None = None) -> None:
     with reported_errors():
         unknown = sorted(set(kinds) - set(SCALE_KINDS))
         if unknown or args.batches < 1:
-            raise SystemExit(f"calibrate: unknown kinds {unknown} (valid: "
-                             f"{', '.join(SCALE_KINDS)}) or --batches < 1")  # fmt: skip
+            raise SystemExit(
+                f"calibrate: unknown kinds {unknown} (valid: "
+                f"{', '.join(SCALE_KINDS)}) or --batches < 1"
+            )
         t0 = time.perf_counter()
         means = mean_penalties(list(args.overrides), kinds, args.batches)
-        record = {"mean_penalty_at_alpha_1": means, "batches": args.batches,
-                  "overrides": list(args.overrides), "machine": machine(),
-                  "code_version": code_version(), "wall_s": time.perf_counter() - t0}  # fmt: skip
+        record = {
+            "mean_penalty_at_alpha_1": means,
+            "batches": args.batches,
+            "overrides": list(args.overrides),
+            "machine": machine(),
+            "code_version": code_version(),
+            "wall_s": time.perf_counter() - t0,
+        }
         write_json(args.out, record)
     for kind, value in means.items():
         print(f"{kind:12s} mean P at alpha_0 = 1: {value:.4g}")

@@ -75,8 +75,16 @@ class RunMeta:
     def from_dataset(cls, config: dict[str, Any], dataset: Any) -> RunMeta:
         """The metadata of a run of ``config`` on ``dataset`` (an ``OfflineDataset``)."""
         m, s = dataset.metadata, dataset.stats
-        return cls(config, m["obs_dim"], m["act_dim"], s.action_low, s.action_high,
-                   s.obs_mean, s.obs_std, dataset_identity(m))  # fmt: skip
+        return cls(
+            config,
+            m["obs_dim"],
+            m["act_dim"],
+            s.action_low,
+            s.action_high,
+            s.obs_mean,
+            s.obs_std,
+            dataset_identity(m),
+        )
 
     @property
     def preprocess(self) -> Preprocess:
@@ -244,8 +252,11 @@ def _verified_bytes(path: Path) -> bytes:
         if expected is None:
             if path.resolve() not in _UNVERIFIED:
                 _UNVERIFIED.add(path.resolve())
-                print(f"warning: {path} has no {checksum_path(path).name} (written before "
-                      "checkpoint checksums): loaded unverified", file=sys.stderr)  # fmt: skip
+                print(
+                    f"warning: {path} has no {checksum_path(path).name} (written before "
+                    "checkpoint checksums): loaded unverified",
+                    file=sys.stderr,
+                )
             return data
         if expected == _sha256(data):
             return data
@@ -298,8 +309,12 @@ def load_resumable(directory: Path) -> tuple[dict[str, Any], Path] | None:
             continue
         if path.name != LATEST:
             bad = "damaged" if errors else "missing (an interrupted checkpoint write)"
-            print(f"warning: resuming from {path} (step {state['step']}), not from "
-                  f"{directory / LATEST}: {bad}", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"warning: resuming from {path} (step {state['step']}), not from "
+                f"{directory / LATEST}: {bad}",
+                file=sys.stderr,
+                flush=True,
+            )
         return state, path
     if errors:
         raise CheckpointError(
@@ -366,9 +381,12 @@ def env_policy(algo: Algorithm, meta: RunMeta, device: torch.device) -> UnitActi
     high = torch.tensor(meta.action_high, device=device)
     transform = meta.observation_transform()
     return UnitActionPolicy(
-        algo.actor, low, high, deterministic=True,
+        algo.actor,
+        low,
+        high,
+        deterministic=True,
         observation_transform=None if transform is None else transform.to(device),
-    )  # fmt: skip
+    )
 
 
 def load_policy(path: str | Path, device: torch.device) -> tuple[UnitActionPolicy, RunMeta, int]:

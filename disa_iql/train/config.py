@@ -94,9 +94,17 @@ class ExperimentConfig:
 
     BOUNDS: ClassVar[dict[str, Bound]] = {
         key: AT_LEAST_ONE
-        for key in ("steps", "batch_size", "log_interval", "eval_interval", "eval_goals",
-                    "final_eval_goals", "eval_max_steps", "checkpoint_interval")
-    } | {"learning_rate": POSITIVE, "max_loss": POSITIVE}  # fmt: skip
+        for key in (
+            "steps",
+            "batch_size",
+            "log_interval",
+            "eval_interval",
+            "eval_goals",
+            "final_eval_goals",
+            "eval_max_steps",
+            "checkpoint_interval",
+        )
+    } | {"learning_rate": POSITIVE, "max_loss": POSITIVE}
 
     name: str = "default"
     steps: int = 60_000
@@ -183,8 +191,18 @@ class TrainConfig:
 
 
 #: keys that may change between a run and its resumption
-RUNTIME_KEYS = ("logger", "device", "threads", "resume", "retrain", "seeds", "experiment.progress",
-                "experiment.figures", "experiment.fail_at_step", "experiment.max_loss")  # fmt: skip
+RUNTIME_KEYS = (
+    "logger",
+    "device",
+    "threads",
+    "resume",
+    "retrain",
+    "seeds",
+    "experiment.progress",
+    "experiment.figures",
+    "experiment.fail_at_step",
+    "experiment.max_loss",
+)
 
 
 def seed_run_dirs(output_dir: Path, seed: int, seeds: list[int]) -> list[Path]:
@@ -222,9 +240,15 @@ def run_tag_of(algo: Any) -> str:
 #: algorithm and penalty keys added after runs were recorded (their defaults are what those
 #: runs had)
 ALGO_KEYS_ADDED = (
-    "q_estimate", "qvalue_fit", "update_order", "alpha_horizon",
-    "max_q_backup", "with_lagrange", "lagrange_threshold", "lr_alpha_prime",
-)  # fmt: skip
+    "q_estimate",
+    "qvalue_fit",
+    "update_order",
+    "alpha_horizon",
+    "max_q_backup",
+    "with_lagrange",
+    "lagrange_threshold",
+    "lr_alpha_prime",
+)
 PENALTY_KEYS_ADDED = ("kl_form", "unit_counts")
 
 
@@ -315,13 +339,17 @@ def resolve_device(name: str) -> torch.device:
     except RuntimeError:
         raise ConfigError(f"device={name!r} is not a device; use auto, cpu or cuda") from None
     if device.type not in ("cpu", "cuda"):
-        raise ConfigError(f"device={name!r} is not supported (training runs on cpu or cuda); "
-                          "use auto, cpu or cuda")  # fmt: skip
+        raise ConfigError(
+            f"device={name!r} is not supported (training runs on cpu or cuda); "
+            "use auto, cpu or cuda"
+        )
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device={name} but no CUDA GPU is available; use device=cpu or auto")
     if device.type == "cuda" and (device.index or 0) >= (count := torch.cuda.device_count()):
-        raise ConfigError(f"device={name} but this machine has {count} CUDA GPU(s); use "
-                          f"device=cuda:0 .. cuda:{count - 1} or auto")  # fmt: skip
+        raise ConfigError(
+            f"device={name} but this machine has {count} CUDA GPU(s); use "
+            f"device=cuda:0 .. cuda:{count - 1} or auto"
+        )
     return device
 
 
@@ -358,8 +386,11 @@ def check_machine(cfg: Any) -> None:
             f"threads={cfg.threads} but this machine lets the run use {cores} CPU core(s); "
             f"set threads=1..{cores}"
         )
-    for key, seed in [("seed", cfg.seed), ("counts.seed", cfg.counts.seed),
-                      *((f"seeds[{i}]", s) for i, s in enumerate(cfg.seeds))]:  # fmt: skip
+    for key, seed in [
+        ("seed", cfg.seed),
+        ("counts.seed", cfg.counts.seed),
+        *((f"seeds[{i}]", s) for i, s in enumerate(cfg.seeds)),
+    ]:
         check_seed(key, seed)
     exp = cfg.experiment
     if exp.eval_goals > exp.final_eval_goals:

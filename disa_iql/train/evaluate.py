@@ -65,8 +65,9 @@ def _evaluate_checkpoint(args: argparse.Namespace) -> dict[str, float]:
     seconds = time.perf_counter() - start
     out = args.out or args.checkpoint.resolve().parent.parent / f"eval_step{step}"
     name = meta.config["algo"]["name"]
-    with output_errors(f"the evaluation to {out}", "nothing was written; free space or choose "
-                       "another --out"):  # fmt: skip
+    with output_errors(
+        f"the evaluation to {out}", "nothing was written; free space or choose another --out"
+    ):
         save_evaluation(result, out, title=f"{name}, step {step}, {args.task or task['name']}")
     print(f"{args.goals} episodes in {seconds:.1f} s on {device}; written to {out}")
     for key, value in result.metrics.items():

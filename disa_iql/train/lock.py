@@ -98,8 +98,11 @@ class RunLock:
                 os.close(fd)
                 raise self._refuse(holder) from None
             except OSError as error:  # ENOLCK, EOPNOTSUPP...: e.g. some network file systems
-                print(f"warning: cannot lock {self.path} ({error.strerror}); a second run on "
-                      "this directory is detected only on this host", file=sys.stderr)  # fmt: skip
+                print(
+                    f"warning: cannot lock {self.path} ({error.strerror}); a second run on "
+                    "this directory is detected only on this host",
+                    file=sys.stderr,
+                )
                 return fd, False
             try:  # the holder we waited for may have removed the file on exit: lock the new one
                 if os.path.samestat(os.fstat(fd), os.stat(self.path)):

@@ -64,8 +64,10 @@ def divergence(losses: Row, max_loss: float) -> str | None:
             return f"{key} = {value}"
     for key, value in losses.items():
         if key.startswith("loss") and abs(value) > max_loss:
-            return (f"{key} = {value:.3g} is beyond experiment.max_loss={max_loss:g} (raise "
-                    "it to let the run go on)")  # fmt: skip
+            return (
+                f"{key} = {value:.3g} is beyond experiment.max_loss={max_loss:g} (raise "
+                "it to let the run go on)"
+            )
     return None
 
 
@@ -77,9 +79,13 @@ def learning_rates(algo: Algorithm) -> str:
 
 
 def check_diverged(
-    step: int, algo: Algorithm, runs: Sequence[RunHooks], losses: Sequence[Row],
-    max_loss: float, last_saved: int | None,
-) -> None:  # fmt: skip
+    step: int,
+    algo: Algorithm,
+    runs: Sequence[RunHooks],
+    losses: Sequence[Row],
+    max_loss: float,
+    last_saved: int | None,
+) -> None:
     """Raise :class:`Diverged` when a run's ``losses`` at ``step`` (:func:`divergence`) or its
     state (:meth:`~disa_iql.algorithms.Algorithm.state_finite`) went bad; ``last_saved``:
     the step of the last checkpoint written (``None``: none)."""
@@ -89,8 +95,11 @@ def check_diverged(
             found = "a network parameter is NaN or infinite"
         if found is None:
             continue
-        kept = ("no checkpoint was written" if last_saved is None
-                else f"its last checkpoint (step {last_saved}) is kept as latest.pt")  # fmt: skip
+        kept = (
+            "no checkpoint was written"
+            if last_saved is None
+            else f"its last checkpoint (step {last_saved}) is kept as latest.pt"
+        )
         raise Diverged(
             f"training of {run.name} diverged at step {step}: {found}; {learning_rates(algo)}; "
             f"nothing of this state was saved, {kept}; lower experiment.learning_rate (or the "

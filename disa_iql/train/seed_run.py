@@ -38,9 +38,12 @@ from disa_iql.train.runkey import DATASET_KEY
 
 
 def make_buffer(
-    ds: OfflineDataset, algo: Algorithm, cfg: DictConfig, device: torch.device,
+    ds: OfflineDataset,
+    algo: Algorithm,
+    cfg: DictConfig,
+    device: torch.device,
     sampler: torch.Generator,
-) -> tuple[ReplayBuffer, dict[str, Any]]:  # fmt: skip
+) -> tuple[ReplayBuffer, dict[str, Any]]:
     """Replay buffer of preprocessed samples (``cfg.preprocess``) on ``device``, drawing
     indices from ``sampler``.
 
@@ -73,11 +76,13 @@ def warn_emulated_bf16(algo: Algorithm) -> None:
     """Print a warning when a run's bf16 matmuls run on the fp32 kernels (emulated)."""
     if algo.emulating_bf16:
         asked = algo.bf16_settings
-        print(f"warning: {' and '.join(asked)} = bf16, and its bf16 GEMMs run on the fp32 "
-              "kernels (the same arithmetic, disa_iql/precision.py; automatic on a CPU "
-              "without bf16 instructions: no AMX or AVX512-BF16), so bf16 is slower here than "
-              f"fp32, 1-2x (BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a "
-              "different run config)")  # fmt: skip
+        print(
+            f"warning: {' and '.join(asked)} = bf16, and its bf16 GEMMs run on the fp32 "
+            "kernels (the same arithmetic, disa_iql/precision.py; automatic on a CPU "
+            "without bf16 instructions: no AMX or AVX512-BF16), so bf16 is slower here than "
+            f"fp32, 1-2x (BENCHMARKS.md); set {'=fp32 '.join(asked)}=fp32 to run in fp32 (a "
+            "different run config)"
+        )
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path, name: str, config: dict) -> list[Logger]:
@@ -120,9 +125,14 @@ class SeedRun:
 
     @classmethod
     def build(
-        cls, cfg: DictConfig, run_dir: Path, config: dict[str, Any], ds: OfflineDataset,
-        device: torch.device, state: dict[str, Any] | None,
-    ) -> SeedRun:  # fmt: skip
+        cls,
+        cfg: DictConfig,
+        run_dir: Path,
+        config: dict[str, Any],
+        ds: OfflineDataset,
+        device: torch.device,
+        state: dict[str, Any] | None,
+    ) -> SeedRun:
         """Write the run's config records (``config.json`` with the dataset's identity) and
         build its algorithm, sampler and buffer."""
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -168,10 +178,16 @@ class SeedRun:
     def evaluate(self, n_goals: int, seen: tuple | None = None) -> EvalResult:
         task, exp = self.cfg.task, self.cfg.experiment
         return evaluate_policy(
-            self.policy, task.action_mode, n_goals, max_steps=exp.eval_max_steps,
-            device=self.device, goal_region=task.eval_goal_region,
-            radius_range=tuple(task.eval_radius_range), per_sector=task.per_sector, seen=seen,
-        )  # fmt: skip
+            self.policy,
+            task.action_mode,
+            n_goals,
+            max_steps=exp.eval_max_steps,
+            device=self.device,
+            goal_region=task.eval_goal_region,
+            radius_range=tuple(task.eval_radius_range),
+            per_sector=task.per_sector,
+            seen=seen,
+        )
 
     def eval_metrics(self, n_goals: int) -> dict[str, float]:
         """The periodic evaluation's metrics (the training loop's ``evaluate``)."""

@@ -75,8 +75,12 @@ def summary_row(entry: dict) -> dict[str, Any]:
     """One row: identity columns and final metrics of the run's ``results.json``, or a
     ``failed`` row with the job's error (or why its ``results.json`` cannot be read)."""
     job_dir = Path(entry["dir"])
-    failed = {"run": job_dir.name, "task": entry.get("task"), "algo": entry.get("algo"),
-              "status": "failed"}  # fmt: skip
+    failed = {
+        "run": job_dir.name,
+        "task": entry.get("task"),
+        "algo": entry.get("algo"),
+        "status": "failed",
+    }
     if "error" in entry:
         return {**failed, "error": entry["error"]}
     results_file = job_dir / "results.json"
@@ -156,8 +160,12 @@ class SummaryCallback(Callback):
                 f.write("".join(json.dumps(e) + "\n" for e in entries))
             summarise(sweep_dir)
         if "error" in entries[0]:
-            print(f"job {hydra_cfg.runtime.output_dir} failed ({entries[0]['error']}); listed "
-                  f"in {sweep_dir / 'summary.md'}", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"job {hydra_cfg.runtime.output_dir} failed ({entries[0]['error']}); listed "
+                f"in {sweep_dir / 'summary.md'}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
