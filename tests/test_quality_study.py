@@ -32,7 +32,7 @@ def test_grid_arms_tasks_and_dataset_paths():
         *(
             f"{q}{v}"
             for q in ("expert", "medium", "medium-replay", "medium-expert")
-            for v in ("", ", ensemble", ", return range")
+            for v in ("", ", ensemble", ", return_range")
         ),
     ]
     assert arms["expert"].overrides == () and arms["expert"].tasks == ("ood", "quarter")
@@ -95,7 +95,7 @@ def test_report_of_synthetic_runs(tmp_path):
     assert rows[("medium", "IQL")][2].startswith("30.5")  # unseen: half of 61 %
     assert rows[("medium", "BC")][-1] == "-" and rows[("expert", "IQL")][-1] == "0.5"
     assert ("medium", "DiSA-IQL (ensemble)") in rows
-    assert rows[("medium", "IQL (return range)")][0] == "not run"
+    assert rows[("medium", "IQL (return_range)")][0] == "not run"
     assert (r.out / "figures" / "quality.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -16,8 +16,8 @@ from disa_iql.study.specs.baselines import diagnostics
 
 QUALITIES = ["expert", "medium", "medium-replay", "medium-expert"]
 VARIANTS = {
-    "disa_iql:ensemble": ["penalty=ensemble"],
-    "iql:return range": ["preprocess.reward=return_range"],
+    "ensemble": ["algo=disa_iql", "penalty=ensemble"],
+    "return_range": ["algo=iql", "preprocess.reward=return_range"],
 }
 
 
@@ -27,7 +27,7 @@ class QualityOptions(StudyOptions):
     algos: list[str] | None = field(default_factory=lambda: ["td3_bc", "disa_iql", "iql", "bc"])
     qualities: list[str] = field(default_factory=lambda: list(QUALITIES))
     only_on: dict[str, list[str]] = field(default_factory=lambda: {"in_dist": ["medium-replay"]})
-    variants: dict[str, list[str]] = field(default_factory=lambda: dict(VARIANTS))  # algo:row
+    variants: dict[str, list[str]] = field(default_factory=lambda: dict(VARIANTS))  # algo= first
     reference: str = "iql"  # P(X > reference) in the aggregate
 
 
@@ -46,9 +46,8 @@ class Quality(Study):
             tasks = tuple(t for t in ctx.tasks if q in self.qualities(o, t))
             data = () if q == "expert" else (f"task.dataset=${{data_dir}}/${{task.name}}-{q}",)
             arms.append(Arm(q, data, tasks))
-            for key, extra in o.variants.items():
-                algo, _, v = key.partition(":")
-                arms.append(Arm(f"{q}, {v}", (*data, *extra), tasks, (algo,)))
+            for v, (algo, *extra) in o.variants.items():
+                arms.append(Arm(f"{q}, {v}", (*data, *extra), tasks, (algo.removeprefix("algo="),)))
         return arms
 
     def prepare(self, ctx) -> None:
@@ -59,9 +58,9 @@ class Quality(Study):
                     run_command(dataset_command(task, ctx.profile.episodes, data_dir, q))
 
     def rows(self, r: Results) -> list[tuple[str, str, str]]:  # (label, algorithm, arm suffix)
-        variants = [key.partition(":") for key in r.ctx.options.variants]
+        variants = [(v, ov[0].removeprefix("algo=")) for v, ov in r.ctx.options.variants.items()]
         rows = [(algo_label(a), a, "") for a in r.ctx.algos]
-        return rows + [(f"{algo_label(a)} ({v})", a, f", {v}") for a, _, v in variants]
+        return rows + [(f"{algo_label(a)} ({v})", a, f", {v}") for v, a in variants]
 
     def report(self, r: Results) -> list[str]:
         o, cells, metrics = r.ctx.options, {}, (SUCCESS, SEEN, UNSEEN)
