@@ -26,7 +26,7 @@ not the mean action.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,11 +61,11 @@ class NetworkConfig:
     head: str = "tanh_normal"
 
     @classmethod
-    def of_algo(cls, cfg: Mapping[str, Any]) -> NetworkConfig:
-        """Sizes and head of an algo config (``hidden_sizes``, ``policy_head``: a name or a
-        ``PolicyHead``; checkpoints from before the heads have none: ``tanh_normal``)."""
-        head = cfg.get("policy_head", "tanh_normal")
-        return cls(hidden_sizes=tuple(cfg["hidden_sizes"]), head=getattr(head, "name", head))
+    def of_algo(cls, cfg: Any) -> NetworkConfig:
+        """Sizes and head of an algo config (an :class:`~disa_iql.algorithms.AlgoConfig`:
+        ``hidden_sizes``, ``policy_head`` a ``PolicyHead``; checkpoints from before the heads
+        are read with ``tanh_normal``, :func:`~disa_iql.train.checkpoint.upgrade_state`)."""
+        return cls(hidden_sizes=tuple(cfg.hidden_sizes), head=cfg.policy_head.name)
 
 
 class TanhMeanStateFreeScale(nn.Module):

@@ -4,16 +4,21 @@ A schema dataclass declares its ranges in a ``BOUNDS`` class variable (``{field:
 inherited and extended along the class hierarchy); :func:`check_node` reads them from the
 node's schema, so each range is written once, beside the field it constrains. Lists are
 checked element-wise. :func:`check_finite` refuses NaN and infinities anywhere in a config.
+:func:`reported_as_config_error` turns what composition refuses (an unknown key, a wrong type,
+a missing value) into a one-line :class:`~disa_iql.errors.ConfigError` where code merges
+values onto a schema itself.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, MissingMandatoryValue, OmegaConfBaseException
 
 from disa_iql.errors import ConfigError
 
@@ -93,3 +98,22 @@ def check_finite(config: dict[str, Any]) -> None:
     for key, value in _leaves(config, ""):
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{key}={value} is not a finite number; set it to a finite value")
+
+
+#: what to do about each kind of OmegaConf error (the first that the error is an instance of)
+_FIXES = ((ConfigKeyError, "remove {key}"), (MissingMandatoryValue, "set {key}"))
+
+
+@contextmanager
+def reported_as_config_error(prefix: str) -> Iterator[None]:
+    """Inside, an OmegaConf error of a structured config (an unknown key, a value of the wrong
+    type or an invalid Enum name, a missing value: what composition refuses) becomes a one-line
+    ConfigError ``<prefix>.<key>: <OmegaConf's reason>; <the fix>`` (``prefix``: the node's key
+    in the config)."""
+    try:
+        yield
+    except OmegaConfBaseException as error:
+        key = ".".join(k for k in (prefix, str(getattr(error, "full_key", None) or "")) if k)
+        reason = (str(getattr(error, "msg", None) or error).strip().splitlines() or [""])[0]
+        fix = next((f for kind, f in _FIXES if isinstance(error, kind)), "fix {key}")
+        raise ConfigError(f"{key}: {reason}; {fix.format(key=key)}") from None

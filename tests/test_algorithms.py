@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from loss_batches import make_batch
@@ -9,9 +11,12 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.objectives import BCLoss, CQLLoss, IQLLoss, TD3BCLoss
 
-from disa_iql.algorithms import ALGORITHMS, make_algorithm
+from disa_iql.algorithms import ALGORITHMS, algo_config, make_algorithm
+from disa_iql.algorithms.disa_iql import DiSAIQLConfig
+from disa_iql.algorithms.iql import QEstimate
 from disa_iql.errors import ConfigError
 from disa_iql.losses import DiSAIQLLoss
+from disa_iql.penalties import TVPenaltyConfig
 from disa_iql.policy import UnitActionPolicy
 
 
@@ -63,6 +68,45 @@ def test_disa_uses_penalty_config_and_total_steps():
     algo = make_algorithm(_cfg("disa_iql", total_steps=123, penalty={"name": "tv", "c": 2.0}), 7, 3)
     assert algo.loss.total_steps == 123 and algo.loss.penalty.config.c == 2.0
     assert algo.loss.penalty.alpha_0 == 1.0  # TVPenaltyConfig's default
+
+
+def test_a_builder_receives_its_config_dataclass_with_enums_and_the_penalty_dataclass(
+    monkeypatch,
+):
+    """The recorded ``config.json`` form (Enum names as strings, the penalty a dict of only
+    some fields) becomes the algorithm's dataclass once: what every builder is given."""
+    raw = _cfg("disa_iql", q_estimate="mean_online", penalty={"name": "tv", "c": 2.0})
+    cfg = algo_config(raw)
+    assert type(cfg) is DiSAIQLConfig and cfg.q_estimate is QEstimate.mean_online
+    assert cfg.penalty == TVPenaltyConfig(c=2.0) and cfg.hidden_sizes == [32, 32]
+    assert algo_config(cfg) is cfg  # an instance is taken as it is
+    seen, spec = [], ALGORITHMS["disa_iql"]
+
+    def build(config, obs_dim, act_dim):
+        seen.append(config)
+        return spec.build(config, obs_dim, act_dim)
+
+    monkeypatch.setitem(ALGORITHMS, "disa_iql", dataclasses.replace(spec, build=build))
+    make_algorithm(raw, 7, 3)
+    assert seen == [cfg]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"expectile": "high"}, "algo.expectile: Value 'high' of type 'str' could not be"),
+        ({"expectiles": 0.7}, "algo.expectiles: Key 'expectiles' not in 'DiSAIQLConfig'"),
+        ({"update_order": "random"}, "algo.update_order: Invalid value 'random'"),
+        ({"penalty": {"name": "tv", "radius": 1.0}}, "algo.penalty.radius: Key 'radius' not in"),
+        ({"penalty": {"name": "tv", "c": "big"}}, "algo.penalty.c: Value 'big'"),
+        ({"penalty": {"name": "tvv"}}, "unknown penalty 'tvv'; valid penalties: chi2, count"),
+        ({"penalty": "???"}, "algo.penalty is not set"),
+    ],
+)
+def test_an_unknown_key_or_a_wrong_type_is_one_line_naming_the_key(overrides, message):
+    with pytest.raises(ConfigError) as error:
+        make_algorithm(_cfg("disa_iql", **overrides), 7, 3)
+    assert str(error.value).startswith(message) and "\n" not in str(error.value)
 
 
 def test_evaluation_policy_is_deterministic_and_in_bounds():

@@ -61,6 +61,15 @@ def test_disa_default_penalty_is_its_dataclass_default():
     )
 
 
+def test_the_composed_algo_node_builds_as_its_resolved_dict():
+    """``make_algorithm`` takes the composed ``algo`` node itself: its interpolations
+    (``total_steps: ${experiment.steps}``) resolved, its typed penalty kept."""
+    cfg = _compose("algo=disa_iql", "penalty=tv", "algo.penalty.c=2.0", "experiment.steps=123")
+    algo = make_algorithm(cfg.algo, 7, 3)
+    assert algo.loss.total_steps == 123 and algo.loss.penalty.config.c == 2.0
+    assert type(algo.loss.penalty.config) is PENALTY_REGISTRY["tv"].Config
+
+
 @pytest.mark.parametrize("penalty", PENALTIES)
 def test_penalty_selects_algo_penalty_and_builds(penalty):
     cfg = _compose("algo=disa_iql", f"penalty={penalty}")

@@ -15,10 +15,12 @@ from disa_iql.algorithms.base import (
     CriticConfig,
     PolicyHead,
     adam,
+    algo_config,
     algo_label,
     algorithm_spec,
     make_algorithm,
     register_algorithm,
+    require_policy_head,
     run_tag,
 )
 from disa_iql.algorithms.bc import BCConfig
@@ -40,9 +42,11 @@ __all__ = [
     "PolicyHead",
     "TD3BCConfig",
     "adam",
+    "algo_config",
     "algo_label",
     "algorithm_spec",
     "make_algorithm",
     "register_algorithm",
+    "require_policy_head",
     "run_tag",
 ]

@@ -7,6 +7,12 @@ defaults, written once, and the Hydra schema of ``algo=<name>``), a builder
 :class:`AlgorithmSpec` with :func:`register_algorithm`. The batch keys an algorithm needs
 are its loss's ``in_keys`` (TorchRL's convention); the training app keeps only those.
 
+A builder receives an instance of its config dataclass (``cfg.expectile``; Enum fields as
+Enums, the penalty as its own config dataclass): :func:`make_algorithm` turns whatever it is
+given (the composed ``algo`` node, or a plain dict as a run's ``config.json`` records it)
+into that instance once, with :func:`algo_config`, refusing unknown keys and wrong types as
+composition does.
+
 An algorithm whose config has a ``penalty`` field is *penalised*: ``penalty=<name>`` on the
 command line selects that field (``algo.penalty``), and its run directories are named
 ``<algo>_<penalty>`` (:func:`run_tag`).
@@ -24,19 +30,25 @@ from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 
 from disa_iql.errors import ConfigError
-from disa_iql.penalties.registry import PENALTY_PACKAGE
+from disa_iql.penalties.registry import PENALTY_PACKAGE, available_penalties, penalty_class
 from disa_iql.precision import bf16_gemms, emulates_bf16
-from disa_iql.validation import AT_LEAST_ONE, HALF_OPEN_UNIT, POSITIVE, Bound
+from disa_iql.validation import (
+    AT_LEAST_ONE,
+    HALF_OPEN_UNIT,
+    POSITIVE,
+    Bound,
+    reported_as_config_error,
+)
 
 
 class PolicyHead(Enum):
@@ -203,13 +215,17 @@ class Algorithm:
         return out
 
 
-Builder = Callable[[Mapping[str, Any], int, int], Algorithm]
+#: ``(config, obs_dim, act_dim) -> Algorithm``, the config an instance of the algorithm's
+#: config dataclass (:func:`algo_config`)
+Builder = Callable[[AlgoConfig, int, int], Algorithm]
+C = TypeVar("C", bound=AlgoConfig)
 
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
     """One registered algorithm: its config dataclass (``name`` default = registry name),
-    builder ``(config mapping, obs_dim, act_dim) -> Algorithm``, and how reports show it."""
+    builder ``(config, obs_dim, act_dim) -> Algorithm`` (``config`` an instance of that
+    dataclass), and how reports show it."""
 
     config: type[AlgoConfig]
     build: Builder
@@ -231,10 +247,14 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {}
 
 
 def register_algorithm(
-    config: type[AlgoConfig], build: Builder, label: str, color: str | None = None
+    config: type[C],
+    build: Callable[[C, int, int], Algorithm],
+    label: str,
+    color: str | None = None,
 ) -> AlgorithmSpec:
     """Register ``AlgorithmSpec(config, build, label, color)``: selectable as ``algo=<name>``
-    (``name``: the config's default) and known to the reports.
+    (``name``: the config's default) and known to the reports; ``build`` receives an
+    instance of ``config``.
 
     Stores the config dataclass as the Hydra config ``algo/<name>``; for a penalised
     algorithm its default penalty (the dataclass's) becomes the Hydra default of
@@ -278,9 +298,57 @@ def algo_label(name: str) -> str:
     return algorithm_spec(name).label
 
 
-def make_algorithm(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
-    """Build the algorithm named ``cfg["name"]`` from its (resolved) config mapping."""
-    return algorithm_spec(cfg["name"]).build(cfg, obs_dim, act_dim)
+def algo_config(cfg: AlgoConfig | Mapping[str, Any]) -> AlgoConfig:
+    """The config dataclass instance of the algorithm named by ``cfg``'s ``name``: ``cfg`` (an
+    ``algo`` node, resolved here, or a plain mapping as a run's ``config.json`` holds it)
+    merged onto the dataclass's defaults, Enum fields as Enums; an instance is returned as
+    it is. A penalised algorithm's ``penalty`` becomes the config dataclass of the penalty
+    its ``name`` selects (unset fields at that penalty's defaults; no ``penalty``: the
+    dataclass's default). An unknown key, a wrong type or an unset value is a one-line
+    ConfigError naming the key (as composition refuses them)."""
+    if isinstance(cfg, AlgoConfig):
+        return cfg
+    with reported_as_config_error("algo"):
+        values = dict(
+            OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+        )
+    if "name" not in values:
+        raise ConfigError(
+            f"algo has no name; set algo.name (valid: {', '.join(sorted(ALGORITHMS))})"
+        )
+    spec = algorithm_spec(values["name"])
+    node = OmegaConf.structured(spec.config)
+    penalty = values.get("penalty")
+    if spec.penalised and dataclasses.is_dataclass(penalty):
+        penalty = OmegaConf.structured(penalty)
+    if spec.penalised and penalty == MISSING:  # a merge would keep the default penalty
+        raise ConfigError(
+            f"algo.penalty is not set: algo={spec.name} holds a penalty; select one with "
+            f"penalty=<name> (registered: {', '.join(available_penalties())})"
+        )
+    if spec.penalised and isinstance(penalty, Mapping):
+        config = penalty_class(penalty.get("name", node.penalty.name)).Config
+        with reported_as_config_error("algo.penalty"):
+            values["penalty"] = OmegaConf.merge(OmegaConf.structured(config), penalty)
+        node.penalty = MISSING  # typed by the selected penalty's dataclass (as composition)
+    with reported_as_config_error("algo"):
+        return OmegaConf.to_object(OmegaConf.merge(node, values))
+
+
+def make_algorithm(cfg: AlgoConfig | Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+    """Build the algorithm named by ``cfg``'s ``name`` with its builder, from its config dataclass
+    instance (:func:`algo_config` of ``cfg``)."""
+    config = algo_config(cfg)
+    return algorithm_spec(config.name).build(config, obs_dim, act_dim)
+
+
+def require_policy_head(cfg: AlgoConfig, head: PolicyHead, reason: str) -> None:
+    """Refuse an actor head other than ``head``, the one the algorithm's loss needs: a
+    ConfigError ``algo.policy_head=<its head>: <reason>; set algo.policy_head=<head>``."""
+    if cfg.policy_head is not head:
+        raise ConfigError(
+            f"algo.policy_head={cfg.policy_head.name!r}: {reason}; set algo.policy_head={head.name}"
+        )
 
 
 def run_tag(algo: str, penalty: str | None = None) -> str:
@@ -290,13 +358,16 @@ def run_tag(algo: str, penalty: str | None = None) -> str:
 
 
 def adam(
-    loss: LossModule, cfg: Mapping[str, Any], *networks: str, **extra: tuple[list, float]
+    loss: LossModule, cfg: AlgoConfig, *networks: str, **extra: tuple[list, float]
 ) -> torch.optim.Adam:
     """One fused Adam with a named parameter group per network: for each of ``networks``
     (``"actor"``, ``"qvalue"``, ``"value"``) the parameters of ``loss.<network>_network_params``
-    at ``cfg["lr_<network>"]``, then the ``extra`` groups ``name=(tensors, lr)``."""
+    at ``cfg.lr_<network>``, then the ``extra`` groups ``name=(tensors, lr)``."""
     groups = {
-        name: (list(getattr(loss, f"{name}_network_params").values(True, True)), cfg[f"lr_{name}"])
+        name: (
+            list(getattr(loss, f"{name}_network_params").values(True, True)),
+            getattr(cfg, f"lr_{name}"),
+        )
         for name in networks
     } | extra
     return torch.optim.Adam(

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 from disa_iql.algorithms.base import AlgoConfig, Algorithm, PolicyHead, adam, register_algorithm
 from disa_iql.losses.bc import AnnotatedBCLoss
@@ -20,7 +18,7 @@ class BCConfig(AlgoConfig):
     policy_head: PolicyHead = PolicyHead.deterministic
 
 
-def build_bc(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+def build_bc(cfg: BCConfig, obs_dim: int, act_dim: int) -> Algorithm:
     """Behaviour cloning: MSE to the dataset actions with the ``deterministic`` head (TorchRL
     BCLoss ``loss_function="l2"``: mean over batch and action dimensions), negative
     log-likelihood with a probabilistic head."""

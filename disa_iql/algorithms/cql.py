@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from torchrl.objectives import SoftUpdate
 
-from disa_iql.algorithms.base import Algorithm, CriticConfig, PolicyHead, adam, register_algorithm
-from disa_iql.errors import ConfigError
+from disa_iql.algorithms.base import (
+    Algorithm,
+    CriticConfig,
+    PolicyHead,
+    adam,
+    register_algorithm,
+    require_policy_head,
+)
 from disa_iql.losses import FusedCQLLoss
 from disa_iql.networks import NetworkConfig, action_spec, make_actor, make_qvalue
 from disa_iql.validation import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Bound
@@ -52,37 +57,37 @@ class CQLConfig(CriticConfig):
     lr_alpha_prime: float = 3e-4
 
 
-def build_cql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+def build_cql(cfg: CQLConfig, obs_dim: int, act_dim: int) -> Algorithm:
     """CQL(H) with SAC's entropy temperature; ``precision`` is that of the sampled-action Q
     evaluations."""
+    require_policy_head(
+        cfg,
+        PolicyHead.tanh_normal,
+        "CQL needs the tanh_normal head (it samples policy actions in [-1, 1] with their density)",
+    )
     nets = NetworkConfig.of_algo(cfg)
-    if nets.head != "tanh_normal":
-        raise ConfigError(
-            f"algo.policy_head={nets.head!r}: CQL needs the tanh_normal head (it samples "
-            "policy actions in [-1, 1] with their density); set algo.policy_head=tanh_normal"
-        )
     actor = make_actor(obs_dim, act_dim, nets)
     loss = FusedCQLLoss(
         actor,
         make_qvalue(obs_dim, act_dim, nets),
-        loss_function=cfg["loss_function"],
-        alpha_init=cfg["alpha_init"],
-        fixed_alpha=cfg["fixed_alpha"],
+        loss_function=cfg.loss_function,
+        alpha_init=cfg.alpha_init,
+        fixed_alpha=cfg.fixed_alpha,
         action_spec=action_spec(act_dim),
-        temperature=cfg["temperature"],
-        min_q_weight=cfg["min_q_weight"],
-        num_random=cfg["num_random"],
-        precision=cfg["precision"],
-        max_q_backup=cfg["max_q_backup"],
-        with_lagrange=cfg["with_lagrange"],
-        lagrange_thresh=cfg["lagrange_threshold"],
+        temperature=cfg.temperature,
+        min_q_weight=cfg.min_q_weight,
+        num_random=cfg.num_random,
+        precision=cfg.precision,
+        max_q_backup=cfg.max_q_backup,
+        with_lagrange=cfg.with_lagrange,
+        lagrange_thresh=cfg.lagrange_threshold,
     )
-    loss.make_value_estimator(gamma=cfg["gamma"])
-    extra = {} if cfg["fixed_alpha"] else {"alpha": ([loss.log_alpha], cfg["lr_alpha"])}
-    if cfg["with_lagrange"]:
-        extra["alpha_prime"] = ([loss.log_alpha_prime], cfg["lr_alpha_prime"])
+    loss.make_value_estimator(gamma=cfg.gamma)
+    extra = {} if cfg.fixed_alpha else {"alpha": ([loss.log_alpha], cfg.lr_alpha)}
+    if cfg.with_lagrange:
+        extra["alpha_prime"] = ([loss.log_alpha_prime], cfg.lr_alpha_prime)
     optimizer = adam(loss, cfg, "actor", "qvalue", **extra)
-    updater = SoftUpdate(loss, tau=cfg["tau"])
+    updater = SoftUpdate(loss, tau=cfg.tau)
     # loss_actor_bc is TorchRL's optional BC warm-start objective, not part of CQL's actor loss
     return Algorithm("cql", loss, optimizer, actor, (updater,), frozenset({"loss_actor_bc"}))
 

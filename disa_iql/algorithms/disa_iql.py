@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from disa_iql.algorithms.base import Algorithm, register_algorithm
 from disa_iql.algorithms.iql import IQLConfig, build_iql_loss
 from disa_iql.losses import AlphaSchedule, DiSAIQLLoss
-from disa_iql.penalties import CountPenaltyConfig, PenaltyConfig, make_penalty
+from disa_iql.penalties import CountPenaltyConfig, PenaltyConfig, penalty_class
 from disa_iql.validation import AT_LEAST_ONE, Bound
 
 
@@ -28,17 +27,16 @@ class DiSAIQLConfig(IQLConfig):
     alpha_horizon: int | None = None
 
 
-def build_disa_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
-    """DiSA-IQL with ``cfg["penalty"]``; alpha_t anneals over ``alpha_horizon`` (default:
-    ``total_steps``) gradient steps, stepped by :class:`~disa_iql.losses.AlphaSchedule` after
-    the target update; a penalty's own networks are trained with the others
-    (:func:`add_penalty_networks`)."""
-    kwargs = dict(cfg["penalty"])
-    penalty = make_penalty(kwargs.pop("name"), **kwargs)
-    horizon = cfg["alpha_horizon"] or cfg["total_steps"]
+def build_disa_iql(cfg: DiSAIQLConfig, obs_dim: int, act_dim: int) -> Algorithm:
+    """DiSA-IQL with the penalty of ``cfg.penalty`` (its config dataclass); alpha_t anneals
+    over ``alpha_horizon`` (default: ``total_steps``) gradient steps, stepped by
+    :class:`~disa_iql.losses.AlphaSchedule` after the target update; a penalty's own networks
+    are trained with the others (:func:`add_penalty_networks`)."""
+    penalty = penalty_class(cfg.penalty.name)(cfg.penalty)
+    horizon = cfg.alpha_horizon or cfg.total_steps
     algo = build_iql_loss(cfg, obs_dim, act_dim, DiSAIQLLoss, penalty=penalty, total_steps=horizon)
     algo.schedules = (*algo.schedules, AlphaSchedule(algo.loss))
-    add_penalty_networks(algo, cfg["lr_qvalue"])
+    add_penalty_networks(algo, cfg.lr_qvalue)
     return algo
 
 

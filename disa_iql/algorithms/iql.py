@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any, ClassVar
@@ -56,7 +55,7 @@ class IQLConfig(CriticConfig):
 
 
 def build_iql_loss(
-    cfg: Mapping[str, Any],
+    cfg: IQLConfig,
     obs_dim: int,
     act_dim: int,
     loss_cls: type[FusedIQLLoss] = FusedIQLLoss,
@@ -70,30 +69,30 @@ def build_iql_loss(
         actor,
         make_qvalue(obs_dim, act_dim, nets),
         make_value(obs_dim, nets),
-        num_qvalue_nets=cfg["num_qvalue_nets"],
-        loss_function=cfg["loss_function"],
-        temperature=cfg["temperature"],
-        expectile=cfg["expectile"],
-        q_estimate=getattr(cfg["q_estimate"], "name", cfg["q_estimate"]),
-        qvalue_fit=getattr(cfg["qvalue_fit"], "name", cfg["qvalue_fit"]),
+        num_qvalue_nets=cfg.num_qvalue_nets,
+        loss_function=cfg.loss_function,
+        temperature=cfg.temperature,
+        expectile=cfg.expectile,
+        q_estimate=cfg.q_estimate.name,
+        qvalue_fit=cfg.qvalue_fit.name,
         **loss_kwargs,
     )
-    loss.make_value_estimator(gamma=cfg["gamma"])
+    loss.make_value_estimator(gamma=cfg.gamma)
     optimizer = adam(loss, cfg, "actor", "qvalue", "value")
-    order = getattr(cfg["update_order"], "name", cfg["update_order"])
-    terms = ("loss_qvalue", "loss_value", "loss_actor") if order == "sequential" else ()
+    sequential = cfg.update_order is UpdateOrder.sequential
+    terms = ("loss_qvalue", "loss_value", "loss_actor") if sequential else ()
     return Algorithm(
-        cfg["name"],
+        cfg.name,
         loss,
         optimizer,
         actor,
-        (SoftUpdate(loss, tau=cfg["tau"]),),
+        (SoftUpdate(loss, tau=cfg.tau),),
         sequential_terms=terms,
         stackable=True,
     )
 
 
-def build_iql(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+def build_iql(cfg: IQLConfig, obs_dim: int, act_dim: int) -> Algorithm:
     """IQL (torchrl IQLLoss semantics, computed in one pass by FusedIQLLoss)."""
     return build_iql_loss(cfg, obs_dim, act_dim)
 

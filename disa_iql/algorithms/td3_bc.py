@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import SoftUpdate
 
-from disa_iql.algorithms.base import Algorithm, CriticConfig, PolicyHead, adam, register_algorithm
-from disa_iql.errors import ConfigError
+from disa_iql.algorithms.base import (
+    Algorithm,
+    CriticConfig,
+    PolicyHead,
+    adam,
+    register_algorithm,
+    require_policy_head,
+)
 from disa_iql.losses import FusedTD3BCLoss
 from disa_iql.networks import NetworkConfig, action_spec, make_actor, make_qvalue
 from disa_iql.validation import AT_LEAST_ONE, NON_NEGATIVE, Bound
@@ -78,30 +83,30 @@ class TD3BCAlgorithm(Algorithm):
         return TensorDict(terms)
 
 
-def build_td3_bc(cfg: Mapping[str, Any], obs_dim: int, act_dim: int) -> Algorithm:
+def build_td3_bc(cfg: TD3BCConfig, obs_dim: int, act_dim: int) -> Algorithm:
     """TD3+BC on fresh deterministic-actor and Q networks: one Adam group per network, the
     delayed target update; not stackable (the target-policy noise is drawn in the loss)."""
+    require_policy_head(
+        cfg,
+        PolicyHead.deterministic,
+        "TD3+BC's actor is deterministic (its loss differentiates Q through pi(s))",
+    )
     nets = NetworkConfig.of_algo(cfg)
-    if nets.head != "deterministic":
-        raise ConfigError(
-            f"algo.policy_head={nets.head!r}: TD3+BC's actor is deterministic (its loss "
-            "differentiates Q through pi(s)); set algo.policy_head=deterministic"
-        )
     actor = make_actor(obs_dim, act_dim, nets)
     loss = FusedTD3BCLoss(
         actor,
         make_qvalue(obs_dim, act_dim, nets),
         action_spec=action_spec(act_dim),
-        num_qvalue_nets=cfg["num_qvalue_nets"],
-        alpha=cfg["alpha"],
-        policy_noise=cfg["policy_noise"],
-        noise_clip=cfg["noise_clip"],
-        loss_function=cfg["loss_function"],
-        policy_delay=cfg["policy_delay"],
+        num_qvalue_nets=cfg.num_qvalue_nets,
+        alpha=cfg.alpha,
+        policy_noise=cfg.policy_noise,
+        noise_clip=cfg.noise_clip,
+        loss_function=cfg.loss_function,
+        policy_delay=cfg.policy_delay,
     )
-    loss.make_value_estimator(gamma=cfg["gamma"])
+    loss.make_value_estimator(gamma=cfg.gamma)
     optimizer = adam(loss, cfg, "actor", "qvalue")
-    schedule = DelayedTargetUpdate(loss, tau=cfg["tau"])
+    schedule = DelayedTargetUpdate(loss, tau=cfg.tau)
     return TD3BCAlgorithm("td3_bc", loss, optimizer, actor, (schedule,))
 
 

@@ -17,6 +17,7 @@ from disa_iql.penalties.registry import (
     PENALTY_REGISTRY,
     available_penalties,
     make_penalty,
+    penalty_class,
     register_penalty,
 )
 from disa_iql.penalties.tv import TVPenalty, TVPenaltyConfig
@@ -43,5 +44,6 @@ __all__ = [
     "WassersteinPenaltyConfig",
     "available_penalties",
     "make_penalty",
+    "penalty_class",
     "register_penalty",
 ]

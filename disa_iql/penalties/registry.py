@@ -40,15 +40,20 @@ def available_penalties() -> list[str]:
     return sorted(PENALTY_REGISTRY)
 
 
-def make_penalty(name: str, **kwargs: Any) -> Penalty:
-    """Build the penalty registered under ``name`` with hyperparameters ``kwargs`` (the
-    others keep their ``Config`` defaults); an unknown name is a ConfigError listing the
+def penalty_class(name: str) -> type[Penalty]:
+    """The penalty registered under ``name``; an unknown name is a ConfigError listing the
     registered ones."""
     try:
-        cls = PENALTY_REGISTRY[name]
+        return PENALTY_REGISTRY[name]
     except KeyError:
         raise ConfigError(
             f"unknown penalty {name!r}; valid penalties: {', '.join(available_penalties())} "
             "(register your own with disa_iql.penalties.register_penalty)"
         ) from None
-    return cls(**kwargs)
+
+
+def make_penalty(name: str, **kwargs: Any) -> Penalty:
+    """Build the penalty registered under ``name`` with hyperparameters ``kwargs`` (the
+    others keep their ``Config`` defaults); an unknown name is a ConfigError listing the
+    registered ones (:func:`penalty_class`)."""
+    return penalty_class(name)(**kwargs)

@@ -220,9 +220,7 @@ def stackable(config: str) -> bool:
     """Whether runs of the algo config ``config`` can be seed-stacked (``seeds=[...]``):
     ``Algorithm.stackable`` of a tiny build (BC, IQL, DiSA-IQL; not CQL, which samples)."""
     spec = algorithm_spec(algo_name(config))
-    cfg = OmegaConf.to_container(OmegaConf.structured(spec.config))
-    cfg["hidden_sizes"] = [2]
-    return spec.build(cfg, 2, 1).stackable
+    return spec.build(spec.config(hidden_sizes=[2]), 2, 1).stackable
 
 
 def algo_name(config: str) -> str:
