@@ -14,6 +14,11 @@ from disa_iql.study.render import md_table
 from disa_iql.study.results import Results
 from disa_iql.study.spec import Metric
 
+#: most resamples of the rliable aggregate: its stratified bootstrap (arch's) loops over them in
+#: Python; with the engine's 10 000 one quality report took over 5 min on the loaded 2-core CPU,
+#: with 2 000 about 1 min of CPU
+MAX_REPS = 2000
+
 
 def score_matrices(
     r: Results, cells: dict[tuple[str, Hashable, Hashable], CellRuns | None], metric: Metric
@@ -35,7 +40,7 @@ def aggregate_table(
     reference: str,
 ) -> list[str]:
     """Markdown: per label, IQM of ``metric`` and P(label > ``reference``), 95% CIs from
-    ``r.samples`` stratified bootstrap resamples (the engine's ``bootstrap_samples``)."""
+    ``min(r.samples, MAX_REPS)`` stratified bootstrap resamples."""
     from rliable import library as rly
     from rliable import metrics
 
@@ -46,7 +51,8 @@ def aggregate_table(
     def iqm_of(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x)])
 
-    seeded = {"reps": r.samples, "random_state": np.random.RandomState(0)}  # a fixed aggregate
+    reps = min(r.samples, MAX_REPS)
+    seeded = {"reps": reps, "random_state": np.random.RandomState(0)}  # a fixed aggregate
     pairs = {a: [s, scores[reference]] for a, s in scores.items() if a != reference}
     with warnings.catch_warnings():  # arch's notice that rliable passes a RandomState
         warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
@@ -74,7 +80,7 @@ def aggregate_table(
         f"Over the {n_strata} cells (task, quality) where every algorithm has {n_seeds} seeds: "
         f"interquartile mean of {metric.title} and the probability that a run of the row's "
         f"algorithm beats one of {reference} on a random cell, P(X > {reference}); stratified "
-        f"bootstrap 95% CIs ({r.samples} resamples). P(X > {reference}) resolves where its CI "
+        f"bootstrap 95% CIs ({reps} resamples). P(X > {reference}) resolves where its CI "
         "excludes 0.5.",
         "",
         *md_table(["algorithm", f"IQM {metric.title}", f"P(X > {reference})"], rows),
