@@ -1,10 +1,11 @@
-"""Aggregates over a study's cells with rliable (Agarwal et al. 2021): the interquartile mean
-of each algorithm's scores over all cells and the probability of improvement over a
-reference, with stratified bootstrap 95% CIs (cells are the strata, seeds resampled in each)."""
+"""Aggregates over a study's cells, rliable's metrics (Agarwal et al. 2021): the interquartile
+mean of each algorithm's scores over all cells and the probability of improvement over a
+reference, with stratified bootstrap 95% CIs as rliable's: seeds resampled within each cell,
+independently per algorithm (the resampling here; ``rliable.library`` imports absl, whose
+logging handler keeps the stderr of its import and broke the in-process CLI tests)."""
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Hashable
 
 import numpy as np
@@ -14,9 +15,8 @@ from disa_iql.study.render import md_table
 from disa_iql.study.results import Results
 from disa_iql.study.spec import Metric
 
-#: most resamples of the rliable aggregate: its stratified bootstrap (arch's) loops over them in
-#: Python; with the engine's 10 000 one quality report took over 5 min on the loaded 2-core CPU,
-#: with 2 000 about 1 min of CPU
+#: most resamples of the aggregate (a Python loop over them): rliable's own bootstrap took over
+#: 5 min per quality report here with the engine's 10 000
 MAX_REPS = 2000
 
 
@@ -41,30 +41,29 @@ def aggregate_table(
 ) -> list[str]:
     """Markdown: per label, IQM of ``metric`` and P(label > ``reference``), 95% CIs from
     ``min(r.samples, MAX_REPS)`` stratified bootstrap resamples."""
-    from rliable import library as rly
     from rliable import metrics
 
     scores = score_matrices(r, cells, metric)
     if not scores:
         return ["## Aggregate", "", "No stratum has every algorithm with two or more seeds.", ""]
+    reps, rng = min(r.samples, MAX_REPS), np.random.default_rng(0)  # a fixed aggregate
 
-    def iqm_of(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x)])
+    def resample(x: np.ndarray) -> np.ndarray:  # [reps, seeds, strata]: seeds within each
+        idx = rng.integers(x.shape[0], size=(reps, *x.shape))
+        return np.take_along_axis(x[None].repeat(reps, 0), idx, axis=1)
 
-    reps = min(r.samples, MAX_REPS)
-    seeded = {"reps": reps, "random_state": np.random.RandomState(0)}  # a fixed aggregate
-    pairs = {a: [s, scores[reference]] for a, s in scores.items() if a != reference}
-    with warnings.catch_warnings():  # arch's notice that rliable passes a RandomState
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        iqm, iqm_ci = rly.get_interval_estimates(scores, iqm_of, **seeded)
-        poi, poi_ci = rly.get_interval_estimates(
-            pairs, metrics.probability_of_improvement, **seeded
-        )
-    iqm, poi = (
-        {a: float(np.squeeze(v)) for a, v in iqm.items()},
-        {a: float(np.squeeze(v)) for a, v in poi.items()},
-    )
-    iqm_ci, poi_ci = ({a: np.ravel(v) for a, v in ci.items()} for ci in (iqm_ci, poi_ci))
+    def estimate(f, *xs: np.ndarray) -> tuple[float, np.ndarray]:
+        boot = [f(*(b[k] for b in map(resample, xs))) for k in range(reps)]
+        return float(f(*xs)), np.percentile(boot, [2.5, 97.5])
+
+    iqm = {a: estimate(metrics.aggregate_iqm, s) for a, s in scores.items()}
+    poi = {
+        a: estimate(metrics.probability_of_improvement, s, scores[reference])
+        for a, s in scores.items()
+        if a != reference
+    }
+    iqm, iqm_ci = {a: v[0] for a, v in iqm.items()}, {a: v[1] for a, v in iqm.items()}
+    poi, poi_ci = {a: v[0] for a, v in poi.items()}, {a: v[1] for a, v in poi.items()}
     n_seeds, n_strata = next(iter(scores.values())).shape
     rows = [
         [
