@@ -16,6 +16,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
+from disa_iql.reproduce.config import register_reproduce_configs
 from disa_iql.study.launch import (
     StudyError,
     existing_dataset,
@@ -29,6 +30,15 @@ from disa_iql.study.results import Results
 from disa_iql.study.specs.tables import reading, table
 from disa_iql.study.stats import bootstrap_ci
 from disa_iql.train.app import CONFIG_DIR
+
+
+@pytest.fixture(autouse=True)
+def reproduce_schemas() -> None:
+    """The reproduce app's schemas in Hydra's ConfigStore, whatever ran before in this worker
+    (an in-process CLI test restores the store; nothing here imports the app itself)."""
+    load_builtin()
+    register_reproduce_configs()
+
 
 NUMBER = r"-?\d+(\.\d+)?"
 CELL = re.compile(rf"^{NUMBER} \[{NUMBER}, {NUMBER}\]$")
