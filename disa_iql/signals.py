@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from types import FrameType
@@ -41,3 +42,15 @@ class GracefulStop:
     def __exit__(self, *exc: object) -> None:
         for s, handler in self._previous.items():
             signal.signal(s, handler)
+
+
+def process_alive(pid: int, group: bool = False) -> bool:
+    """Whether process ``pid`` (``group``: any process of process group ``pid``) runs on this
+    host; another user's process counts as running."""
+    try:
+        (os.killpg if group else os.kill)(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -39,6 +39,7 @@ from torchrl.data import TensorDictReplayBuffer
 
 from disa_iql.errors import CheckpointError, ConfigError
 from disa_iql.runinfo import temporary_path
+from disa_iql.signals import process_alive
 
 FORMAT = "disa-iql-behavior-state-v1"
 STATE, PREVIOUS = "state", "state.previous"
@@ -241,23 +242,13 @@ def remove_state(run_dir: Path) -> bool:
     return bool(paths)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
-
-
 def remove_stale_temporaries(run_dir: Path) -> list[Path]:
     """Remove the ``state.<pid>-<hex>.tmp/`` directories (:func:`save_state`) that killed
     runs left: their pid runs no more on this host. The removed paths."""
     removed = []
     for path in sorted(run_dir.glob(f"{STATE}.*.tmp")) if run_dir.is_dir() else ():
         match = TEMPORARY.fullmatch(path.name)
-        if match and path.is_dir() and not _alive(int(match["pid"])):
+        if match and path.is_dir() and not process_alive(int(match["pid"])):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed

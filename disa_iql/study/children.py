@@ -26,7 +26,7 @@ from pathlib import Path
 from types import FrameType
 
 from disa_iql.errors import UserError
-from disa_iql.signals import GracefulStop
+from disa_iql.signals import GracefulStop, process_alive
 
 #: in a training multirun's sweep dir while it runs: its process group and command
 GROUP_FILE = ".training_group.json"
@@ -80,17 +80,6 @@ def group_file(command: list[str]) -> Path | None:
     return Path(dirs[-1]) / GROUP_FILE if dirs else None
 
 
-def group_alive(group: int) -> bool:
-    """Whether any process of process group ``group`` still runs."""
-    try:
-        os.killpg(group, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's processes
-        return True
-    return True
-
-
 def check_no_survivors(record: Path) -> None:
     """A :class:`SurvivorError` when the group recorded in ``record`` (by a reproduction that
     was killed) still runs; a record of a group that is gone is deleted."""
@@ -100,7 +89,7 @@ def check_no_survivors(record: Path) -> None:
     except (OSError, ValueError, KeyError, TypeError):
         record.unlink(missing_ok=True)  # no record, or an unreadable one: nothing to find
         return
-    if group_alive(group):
+    if process_alive(group, group=True):
         raise SurvivorError(
             f"process group {group} of a killed reproduction still trains in {record.parent} "
             f"(recorded in {record}: {found.get('command', '?')}); stop it with "
@@ -123,7 +112,7 @@ def _stop_group(group: int) -> None:
     until none is left. A joblib worker whose run stopped waits for more work of the dead
     multirun and ends on the repeat; a run still stopping takes the repeats as one request."""
     _reap(group)
-    while group_alive(group):
+    while process_alive(group, group=True):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(group, signal.SIGTERM)
         time.sleep(1.0)

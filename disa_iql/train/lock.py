@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from disa_iql.errors import ConfigError
+from disa_iql.signals import process_alive
 
 LOCK_FILE = ".lock"
 #: a writer's temporary file (:func:`disa_iql.runinfo.temporary_path`): <name>.<pid>-<hex>.tmp
@@ -39,17 +40,6 @@ def _read(fd: int) -> dict[str, Any]:
     except ValueError:
         return {}
     return holder if isinstance(holder, dict) else {}
-
-
-def _alive(pid: int) -> bool:
-    """Whether a process ``pid`` runs on this host."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
 
 
 def _describe(holder: dict[str, Any]) -> str:
@@ -119,7 +109,7 @@ class RunLock:
         pid = holder.get("pid")
         if holder and pid != os.getpid():
             same_host = holder.get("host") == host
-            if not locked and same_host and isinstance(pid, int) and _alive(pid):
+            if not locked and same_host and isinstance(pid, int) and process_alive(pid):
                 os.close(fd)
                 raise self._refuse(holder)
             why = "no longer running" if same_host else "its lock is no longer held"
@@ -153,7 +143,7 @@ class RunLock:
             if not match or match["name"] not in names or not path.is_file():
                 continue
             pid = int(match["pid"])
-            if pid != os.getpid() and not _alive(pid):
+            if pid != os.getpid() and not process_alive(pid):
                 path.unlink(missing_ok=True)
                 removed.append(path)
         return removed
