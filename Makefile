@@ -3,13 +3,20 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+WARM_IMPORTS := import disa_iql.train.app, disa_iql.reproduce.app, disa_iql.data.app, \
+	disa_iql.data.info, disa_iql.behavior.__main__, envs.demo, pytest, xdist, matplotlib.pyplot
 
 .PHONY: install test test-all test-mutations lint format bench demo demo-scripted clean
 
+# --no-compile: pip would compile every one of the 14 000 Python files of the environment, one
+# at a time (80 s on a 2-core machine); the last line imports what the apps and the tests use
+# and so writes the bytecode of those 3 000 files only (15 s; also where
+# PYTHONDONTWRITEBYTECODE is set, which would otherwise make every process compile them again)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet --no-compile torch==2.13.0
+	$(PY) -m pip install --quiet --no-compile -e ".[dev]"
+	$(PY) -c "import sys; sys.dont_write_bytecode = False; $(WARM_IMPORTS)"
 	touch $(STAMP)
 
 install: $(STAMP)  ## create .venv/ and install the project with dev extras

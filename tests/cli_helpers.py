@@ -234,16 +234,18 @@ SUBPROCESS = pytest.param(False, id="subprocess", marks=pytest.mark.slow)
 
 
 def registry_state() -> dict[str, Any]:
-    """Copies of everything a plugin registers into: the algorithm and penalty registries,
+    """Copies of everything a plugin registers into: the algorithm, penalty and study registries,
     Hydra's ConfigStore (algorithms, penalties and tasks), the imported modules."""
     from hydra.core.config_store import ConfigStore
 
     from disa_iql.algorithms import ALGORITHMS
     from disa_iql.penalties import PENALTY_REGISTRY
+    from disa_iql.study import STUDIES
 
     return {
         "algorithms": dict(ALGORITHMS),
         "penalties": dict(PENALTY_REGISTRY),
+        "studies": dict(STUDIES),
         "config_store": copy.deepcopy(ConfigStore.instance().repo),
         "modules": set(sys.modules),
     }
@@ -254,10 +256,12 @@ def _restore_registries(saved: dict[str, Any], where: Path) -> None:
 
     from disa_iql.algorithms import ALGORITHMS
     from disa_iql.penalties import PENALTY_REGISTRY
+    from disa_iql.study import STUDIES
 
     for registry, entries in (
         (ALGORITHMS, saved["algorithms"]),
         (PENALTY_REGISTRY, saved["penalties"]),
+        (STUDIES, saved["studies"]),
     ):
         registry.clear()
         registry.update(entries)
@@ -275,10 +279,14 @@ def plugin_loaded(where: Path, modules: str, monkeypatch: pytest.MonkeyPatch) ->
     ``where`` on ``sys.path`` (also for subprocesses: ``PYTHONPATH``); afterwards the registries
     are as before and the plugin's modules are no longer imported.
 
-    The training app is imported first: what it registers itself (its schemas, the built-in
-    algorithms and penalties) must not be taken back with the plugin's registrations."""
+    The training app and the built-in studies are imported first: what they register
+    themselves (schemas, built-in algorithms, penalties and studies) must not be taken back
+    with the plugin's registrations."""
     import disa_iql.train.app  # noqa: F401  (its own registrations come before the snapshot)
     from disa_iql.plugins import ENV_VAR, load_plugins
+    from disa_iql.study.registry import load_builtin
+
+    load_builtin()
 
     saved = registry_state()
     monkeypatch.syspath_prepend(str(where))

@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import pytest
+from cli_helpers import run_module, run_module_subprocess
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "data" / "tables_before_engine.json"
@@ -112,35 +114,33 @@ def compare(old: list[list[list[str]]], new: list[list[list[str]]]) -> tuple[lis
     return problems, allowed
 
 
-def regenerate(name: str, out: Path) -> Path:
-    """``results/<name>/REPORT.md`` written by the engine into ``out`` from the committed runs."""
+def regenerate(name: str, out: Path, capture: pytest.CaptureFixture | None = None) -> Path:
+    """``results/<name>/REPORT.md`` written by the engine into ``out`` from the committed runs:
+    the reproduction app in this process with ``capture`` (a test's ``capsys``), else in a new
+    one."""
     _, args = REPORTS[name]
-    command = [
-        sys.executable,
-        "-m",
-        "disa_iql.reproduce",
+    args = [
         *args,
         "report_only=true",
         f"profile.results_dir={out}",
         "runs_dir=results/runs",
         "read_runs=[]",
     ]
-    proc = subprocess.run(
-        command,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
+    if capture is None:
+        result = run_module_subprocess("disa_iql.reproduce", args, cwd=ROOT)
+    else:
+        result = run_module("disa_iql.reproduce", args, capture, cwd=ROOT)
     report = out / name / "REPORT.md"
     if not report.exists():
-        raise RuntimeError(f"{name}: no report ({proc.stderr[-2000:]})")
+        raise RuntimeError(f"{name}: no report ({result.err[-2000:]})")
     return report
 
 
-def check(name: str, out: Path) -> tuple[list[str], list[str]]:
+def check(
+    name: str, out: Path, capture: pytest.CaptureFixture | None = None
+) -> tuple[list[str], list[str]]:
     old = json.loads(FIXTURE.read_text())[name]
-    return compare(old, tables(regenerate(name, out).read_text()))
+    return compare(old, tables(regenerate(name, out, capture).read_text()))
 
 
 def capture(commit: str) -> None:

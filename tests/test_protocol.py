@@ -5,6 +5,8 @@ jobs, its report on synthetic runs, and a smoke attribution end to end."""
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import re
 from pathlib import Path
@@ -40,7 +42,13 @@ from disa_iql.train.runkey import resolved, run_subdir
 
 
 def _config(algo: str, *overrides: str) -> dict:
-    """The resolved train config of ``algo=<algo> *overrides`` (as a run records it)."""
+    """The resolved train config of ``algo=<algo> *overrides`` (as a run records it); a copy
+    of the one composed first (the tests compose the same protocols many times)."""
+    return copy.deepcopy(_composed(algo, *overrides))
+
+
+@functools.cache
+def _composed(algo: str, *overrides: str) -> dict:
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         cfg = compose("train", overrides=[f"algo={algo}", *overrides])
     return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

@@ -31,13 +31,13 @@ def test_the_check_tells_a_changed_number_from_a_changed_header():
     assert problems and "no new table has its rows" in problems[0]
 
 
-def test_a_committed_report_regenerated_has_the_same_numbers(tmp_path):
-    problems, _ = check("precision", tmp_path)
+def test_a_committed_report_regenerated_has_the_same_numbers(tmp_path, capsys):
+    problems, _ = check("precision", tmp_path, capsys)
     assert problems == []
 
 
 @pytest.mark.slow  # every committed report (minutes); the precision report is the fast check
 @pytest.mark.parametrize("name", [n for n in REPORTS if n != "precision"])
-def test_every_committed_report_regenerated_has_the_same_numbers(tmp_path, name):
-    problems, _ = check(name, tmp_path)
+def test_every_committed_report_regenerated_has_the_same_numbers(tmp_path, capsys, name):
+    problems, _ = check(name, tmp_path, capsys)
     assert problems == []

@@ -5,14 +5,12 @@ multirun, report, LaTeX and figures), including the reuse of finished datasets a
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import run_module, run_module_subprocess
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
@@ -222,32 +220,25 @@ def test_profiles_compose_into_one_training_multirun(profile):
     assert train.experiment.name == p.experiment
 
 
-def _reproduce(tmp_path: Path, *args: str) -> str:
+def _reproduce(tmp_path: Path, *args: str, capture: pytest.CaptureFixture | None = None) -> str:
+    """The output of the reproduction CLI on the smoke profile under ``tmp_path``: in this
+    process with ``capture`` (a test's ``capfd``: the training children write to the file
+    descriptors), else in a new one, as a user runs it; a non-zero exit fails the test."""
     paths = [
         f"profile.data_dir={tmp_path / 'data'}",
         f"runs_dir={tmp_path / 'runs'}",
         f"profile.results_dir={tmp_path / 'results'}",
     ]
-    command = [
-        sys.executable,
-        "-m",
-        "disa_iql.reproduce",
-        "profile=smoke",
-        *paths,
-        "n_jobs=2",
-        *args,
-    ]
-    proc = subprocess.run(
-        command,
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env={**os.environ, "WANDB_SILENT": "true"},
-    )
-    output = proc.stdout + proc.stderr
-    assert proc.returncode == 0, output[-4000:]
-    return output
+    argv = ["profile=smoke", *paths, "n_jobs=2", *args]
+    env = {"WANDB_SILENT": "true"}
+    if capture is None:
+        result = run_module_subprocess(
+            "disa_iql.reproduce", argv, cwd=tmp_path, env=env, timeout=900
+        )
+    else:
+        result = run_module("disa_iql.reproduce", argv, capture, cwd=tmp_path, env=env)
+    assert result.code == 0, result.output[-4000:]
+    return result.output
 
 
 def _table_cells(report: str, title: str) -> list[str]:
@@ -265,7 +256,7 @@ TABLES = {
 }
 
 
-def test_tiny_reproduction_end_to_end(tmp_path):
+def test_tiny_reproduction_end_to_end(tmp_path, capfd):
     """The reproduction CLI's fast check: datasets, one training multirun (BC, one seed, both
     tasks, tiny sizes), the report with its tables, figures and printed progress. The whole
     grid, stacked seeds, the reuse of finished runs and the ablation: the slow test below."""
@@ -287,7 +278,7 @@ def test_tiny_reproduction_end_to_end(tmp_path):
         "launcher=basic",
         "profile.train_overrides=[" + ",".join(f"'{o}'" for o in tiny) + "]",
     ]
-    output = _reproduce(tmp_path, *grid)
+    output = _reproduce(tmp_path, *grid, capture=capfd)
     results = tmp_path / "results" / "tables"
     report = (results / "REPORT.md").read_text()
     for stem, n_cells in (("table1_in_dist", 3), ("table2_ood", 3), ("table2_ood_halves", 6)):
@@ -295,6 +286,7 @@ def test_tiny_reproduction_end_to_end(tmp_path):
         assert len(cells) == n_cells and all(re.fullmatch(NUMBER, c) for c in cells), cells
         assert (results / f"{stem}.tex").read_text().count("ours &") == n_cells
     assert "Ours: one seed per cell, so no confidence interval." in report
+    assert output.count("data generate --multirun dataset=in_dist,ood ") == 1  # one process
     assert "[grid] multirun 1/1 (defaults): training jobs 1-2 of 2" in output
     assert re.search(r"in_dist_bc_seed0: success \d+\.\d %, return", output)
     assert re.search(r"ood_bc_seed0: success \d+\.\d % \(seen \d+\.\d, unseen", output)
@@ -444,22 +436,19 @@ def test_bf16_on_a_cpu_that_emulates_it_is_named_before_the_grid(monkeypatch):
 
 
 @pytest.mark.parametrize("what", ["tables", pytest.param("shifts", marks=pytest.mark.slow)])
-def test_report_only_without_runs_writes_nothing(tmp_path, what):
+def test_report_only_without_runs_writes_nothing(tmp_path, capsys, what):
     results = tmp_path / "results"
     (results / what).mkdir(parents=True)
     (results / what / "REPORT.md").write_text("the committed report")
-    command = [
-        sys.executable,
-        "-m",
-        "disa_iql.reproduce",
+    args = [
         "profile=smoke",
         f"what={what}",
         f"runs_dir={tmp_path / 'empty'}",
         f"profile.results_dir={results}",
         "report_only=true",
     ]
-    proc = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0 and "no finished run of this study under" in proc.stderr
+    result = run_module("disa_iql.reproduce", args, capsys, cwd=tmp_path)
+    assert result.code != 0 and "no finished run of this study under" in result.err
     assert (results / what / "REPORT.md").read_text() == "the committed report"
     written = [p.relative_to(results) for p in results.rglob("*")]
     assert written == [Path(what), Path(what, "REPORT.md")]

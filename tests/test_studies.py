@@ -5,13 +5,11 @@ parts without training: the registry, the options, the cells' run directories, a
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_helpers import plugin_loaded, run_module
 from hydra import compose, initialize_config_dir
 from test_extending import write_plugin
 
@@ -39,15 +37,11 @@ TINY = [
 ]
 
 
-def test_a_plugin_study_runs_from_the_command_line(tmp_path):
+def test_a_plugin_study_runs_from_the_command_line(tmp_path, capfd, monkeypatch):
+    """The reproduction app in this process (its training child is a new one, which imports the
+    plugin from ``DISA_IQL_PLUGINS`` and ``PYTHONPATH`` as a user's would)."""
     where = tmp_path / "user_code"
     assert set(write_plugin(where, DOC)) == {"my_studies/__init__.py", "my_studies/heads.py"}
-    env = {
-        **os.environ,
-        "PYTHONPATH": f"{where}:{ROOT}",
-        "DISA_IQL_PLUGINS": "my_studies",
-        "WANDB_SILENT": "true",
-    }
     args = [
         "study=heads",
         "study.heads=[deterministic]",
@@ -62,15 +56,11 @@ def test_a_plugin_study_runs_from_the_command_line(tmp_path):
         "read_runs=[]",
         "profile.train_overrides=[" + ",".join(f"'{o}'" for o in TINY) + "]",
     ]
-    proc = subprocess.run(
-        [sys.executable, "-m", "disa_iql.reproduce", *args],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    with plugin_loaded(where, "my_studies", monkeypatch):
+        result = run_module(
+            "disa_iql.reproduce", args, capfd, cwd=tmp_path, env={"WANDB_SILENT": "true"}
+        )
+    assert result.code == 0, result.output[-4000:]
     out = tmp_path / "results" / "heads"
     report = (out / "REPORT.md").read_text()
     assert report.startswith("# BC: which policy head\n")

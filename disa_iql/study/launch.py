@@ -43,22 +43,31 @@ def run_command(command: list[str]) -> None:
 
 
 def dataset_command(
-    name: str,
+    names: list[str],
     episodes: int,
     data_dir: Path,
     quality: str = "expert",
     checkpoint: Path | None = None,
 ) -> list[str]:
-    """The dataset CLI call writing ``data_dir/name`` (``data_dir/name-quality`` for another
-    quality than ``expert``) with ``episodes`` episodes (the behaviour policy at
-    ``checkpoint``; None: the data app's default)."""
-    out = name if quality == "expert" else f"{name}-{quality}"
+    """The dataset CLI call writing ``data_dir/<name>`` for each of ``names``
+    (``data_dir/<name>-<quality>`` for another quality than ``expert``), ``episodes`` episodes
+    each (the behaviour policy at ``checkpoint``; None: the data app's default): one process,
+    a Hydra multirun over the names when there are several (its logs in
+    ``data_dir/.logs/<name>``)."""
+    out = "${dataset.name}" + ("" if quality == "expert" else f"-{quality}")
+    several = len(names) > 1
+    logs = (
+        [f"hydra.sweep.dir={data_dir}/.logs", f"hydra.sweep.subdir={out}"]
+        if several
+        else [f"hydra.run.dir={data_dir}/.logs/{out}"]
+    )
     return [
         sys.executable,
         "-m",
         "disa_iql.data",
         "generate",
-        f"dataset={name}",
+        *(["--multirun"] if several else []),  # before the overrides (argparse)
+        f"dataset={','.join(names)}",
         f"quality={quality.replace('-', '_')}",
         f"dataset.n_episodes={episodes}",
         f"out_dir={data_dir}",
@@ -67,7 +76,7 @@ def dataset_command(
             if checkpoint
             else ()
         ),
-        f"hydra.run.dir={data_dir}/.logs/{out}",
+        *logs,
     ]
 
 
@@ -101,7 +110,8 @@ def existing_dataset(path: Path, episodes: int, behavior_sha256: str | None) -> 
 
 
 def ensure_datasets(profile: Any, checkpoint: Path, tasks: list[str]) -> None:
-    """Generate the datasets of ``tasks`` that ``profile.data_dir`` lacks; reuse the others."""
+    """Generate the datasets of ``tasks`` that ``profile.data_dir`` lacks (in one process);
+    reuse the others."""
     if not (checkpoint / WEIGHTS).exists():
         raise StudyError(
             f"no behaviour checkpoint at {checkpoint} to build or check the datasets with; "
@@ -109,12 +119,15 @@ def ensure_datasets(profile: Any, checkpoint: Path, tasks: list[str]) -> None:
         )
     sha = checkpoint_sha256(checkpoint)
     data_dir = Path(profile.data_dir).resolve()
+    missing = []
     for name in tasks:
         path = data_dir / name
         if existing_dataset(path, profile.episodes, sha):
             print(f"dataset {path}: present ({profile.episodes} episodes), reused")
-            continue
-        run_command(dataset_command(name, profile.episodes, data_dir, checkpoint=checkpoint))
+        else:
+            missing.append(name)
+    if missing:
+        run_command(dataset_command(missing, profile.episodes, data_dir, checkpoint=checkpoint))
 
 
 def training_command(

@@ -52,10 +52,11 @@ class Quality(Study):
 
     def prepare(self, ctx) -> None:
         data_dir = Path(ctx.profile.data_dir).resolve()
-        for task in [] if ctx.report_only else ctx.tasks:
-            for q in self.qualities(ctx.options, task):
-                if q != "expert" and not (data_dir / f"{task}-{q}" / "metadata.json").exists():
-                    run_command(dataset_command(task, ctx.profile.episodes, data_dir, q))
+        for q in [] if ctx.report_only else ctx.options.qualities:
+            tasks = [t for t in ctx.tasks if q in self.qualities(ctx.options, t)]
+            missing = [t for t in tasks if not (data_dir / f"{t}-{q}" / "metadata.json").exists()]
+            if q != "expert" and missing:
+                run_command(dataset_command(missing, ctx.profile.episodes, data_dir, q))
 
     def rows(self, r: Results) -> list[tuple[str, str, str]]:  # (label, algorithm, arm suffix)
         variants = [(v, ov[0].removeprefix("algo=")) for v, ov in r.ctx.options.variants.items()]
