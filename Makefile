@@ -4,7 +4,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 WARM_IMPORTS := import disa_iql.train.app, disa_iql.reproduce.app, disa_iql.data.app, \
-	disa_iql.data.info, disa_iql.behavior.__main__, envs.demo, pytest, xdist, matplotlib.pyplot
+	disa_iql.data.info, disa_iql.behavior.__main__, envs.demo, pytest, xdist, matplotlib.pyplot, \
+	hydra_plugins.hydra_joblib_launcher.joblib_launcher, joblib.externals.loky, wandb, \
+	rliable.metrics, minari
 
 .PHONY: install test test-all test-mutations lint format bench demo demo-scripted clean
 
