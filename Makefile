@@ -133,8 +133,10 @@ $(CROSSCHECK_VENV)/.installed:  # a separate venv: d3rlpy is never a dependency 
 	fi
 	touch $@
 
+# CROSSCHECK=crosscheck_quality: BC, IQL, TD3+BC on the medium-replay data (conf/study/crosscheck_*.yaml)
+CROSSCHECK ?= crosscheck
 crosscheck: $(STAMP) $(CROSSCHECK_VENV)/.installed  ## d3rlpy BC/IQL (CQL: ARGS='study.algos=[bc,iql,cql]') vs ours -> results/crosscheck/REPORT.md
-	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=crosscheck $(ARGS)
+	$(PY) -m disa_iql.reproduce profile=$(PROFILE) study=$(CROSSCHECK) $(ARGS)
 
 .PHONY: test-ray test-minari
 RAY_VENV := .venv-ray

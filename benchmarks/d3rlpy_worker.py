@@ -4,10 +4,11 @@
         --algo iql --seed 0 --steps 20000 --out runs/crosscheck/d3rlpy/ood/iql_seed0
 
 Reads the dataset's memmaps with numpy (nothing from ``disa_iql`` / ``envs`` is imported),
-preprocesses them as the project does, trains d3rlpy's BC, IQL or CQL on one CPU thread,
-exports ``<out>/policy.pt`` (TorchScript: observation scaler included, actions in [-1, 1]) and
-writes ``<out>/result.json`` last (its presence marks a finished run). The numpy preprocessing
-needs no d3rlpy, so the project's venv can import this module to test it.
+preprocesses them as the project does, trains d3rlpy's BC, IQL, CQL or TD3+BC on one CPU
+thread, exports ``<out>/policy.pt`` (TorchScript: observation scaler included, actions in
+[-1, 1]) and writes ``<out>/result.json`` last (its presence marks a finished run). The numpy
+preprocessing and :func:`hyperparameters` need no d3rlpy, so the project's venv can import
+this module to test them.
 
 Preprocessing (identical to the project's):
 
@@ -57,6 +58,15 @@ Settings (d3rlpy 2.8.1 field -> meaning, read from its source):
   ``conservative_weight`` = 0.5 (``alpha_threshold`` only shifts the loss by a constant).
   ``n_action_samples`` = uniform, current-policy and next-policy samples per state (each).
   Backup: deterministic (``soft_q_backup=False``: target Q at ``tanh(mu(s'))``, no entropy).
+* TD3+BC: ``TD3PlusBCConfig`` with the paper's defaults (``TD3_BC``): deterministic
+  ``tanh(MLP)`` actor; ``actor_learning_rate``, ``critic_learning_rate``, ``gamma`` 0.99,
+  ``tau`` 0.005, ``n_critics`` 2 (min over the target Q nets); target
+  ``tanh(mu'(s')) + clip(0.2 N(0, 1), +-0.5)`` clipped to [-1, 1]
+  (``target_smoothing_sigma`` 0.2, ``target_smoothing_clip`` 0.5); actor loss
+  ``-lambda mean Q_1(s, pi(s)) + mean (pi(s) - a)^2`` with ``lambda = alpha / mean |Q_1|``
+  (detached), ``alpha`` 2.5; the actor and both target nets step every
+  ``update_actor_interval`` = 2 critic steps (at steps 0, 2, 4, ...). Its paper standardises
+  observations: the study passes ``--observation standardize`` for it.
 """
 
 from __future__ import annotations
@@ -72,7 +82,26 @@ from typing import Any
 
 import numpy as np
 
-ALGOS = ("bc", "iql", "cql")
+#: d3rlpy 2.8.1's config class of each algorithm (``d3rlpy.algos.<name>``)
+CONFIGS = {"bc": "BCConfig", "iql": "IQLConfig", "cql": "CQLConfig", "td3_bc": "TD3PlusBCConfig"}
+ALGOS = tuple(CONFIGS)
+#: the encoder fields of each config, each a ``VectorEncoderFactory([256, 256])``
+ENCODERS = {
+    "bc": ("encoder_factory",),
+    "iql": ("actor_encoder_factory", "critic_encoder_factory", "value_encoder_factory"),
+    "cql": ("actor_encoder_factory", "critic_encoder_factory"),
+    "td3_bc": ("actor_encoder_factory", "critic_encoder_factory"),
+}
+#: discount and Polyak rate of the critics (the project's defaults)
+GAMMA, TAU = 0.99, 0.005
+#: TD3+BC's paper defaults (Fujimoto and Gu 2021), the project's ``algo=td3_bc`` ones: alpha,
+#: target-policy noise std and clip (units of the [-1, 1] actions), the policy delay
+TD3_BC = {
+    "alpha": 2.5,
+    "target_smoothing_sigma": 0.2,
+    "target_smoothing_clip": 0.5,
+    "update_actor_interval": 2,
+}
 OBSERVATION_MODES = ("raw", "standardize")
 REWARD_MODES = ("minmax", "scale", "authors", "raw")
 TIME_LIMIT_MODES = ("truncation", "terminal")
@@ -225,8 +254,40 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def hyperparameters(args: argparse.Namespace) -> dict[str, Any]:
+    """The plain fields of ``args.algo``'s d3rlpy 2.8.1 config: everything but its encoders
+    and observation scaler (the module docstring says what each means)."""
+    lr, batch = args.lr, args.batch_size
+    if args.algo == "bc":
+        return {"policy_type": "deterministic", "learning_rate": lr, "batch_size": batch}
+    critic = {
+        "actor_learning_rate": lr,
+        "critic_learning_rate": lr,
+        "batch_size": batch,
+        "gamma": GAMMA,
+        "tau": TAU,
+        "n_critics": 2,
+    }
+    if args.algo == "iql":
+        return critic | {"expectile": 0.7, "weight_temp": 3.0, "max_weight": 100.0}
+    if args.algo == "td3_bc":
+        return critic | TD3_BC
+    return critic | {
+        "temp_learning_rate": lr,
+        "alpha_learning_rate": 0.0,
+        "conservative_weight": 0.5,
+        "n_action_samples": args.cql_actions,
+        "initial_alpha": 1.0,
+        "initial_temperature": 1.0,
+        "soft_q_backup": False,
+        "max_q_backup": False,
+    }
+
+
 def make_algo(args: argparse.Namespace, mean: np.ndarray, std: np.ndarray):
-    """The d3rlpy algorithm of ``args`` (see the module docstring for the mapping)."""
+    """The d3rlpy algorithm of ``args``: :func:`hyperparameters`, a
+    ``VectorEncoderFactory([256, 256])`` in each of its ``ENCODERS`` fields and, with
+    ``--observation standardize``, the fixed ``(obs - mean) / std`` scaler."""
     import d3rlpy
     from d3rlpy.models.encoders import VectorEncoderFactory
     from d3rlpy.preprocessing import StandardObservationScaler
@@ -236,55 +297,13 @@ def make_algo(args: argparse.Namespace, mean: np.ndarray, std: np.ndarray):
         if args.observation == "standardize"
         else None
     )
-
-    def encoder():
-        return VectorEncoderFactory(hidden_units=[256, 256], activation="relu")
-
-    lr, batch = args.lr, args.batch_size
-    if args.algo == "bc":
-        config = d3rlpy.algos.BCConfig(
-            policy_type="deterministic",
-            learning_rate=lr,
-            batch_size=batch,
-            encoder_factory=encoder(),
-            observation_scaler=scaler,
-        )
-    elif args.algo == "iql":
-        config = d3rlpy.algos.IQLConfig(
-            actor_learning_rate=lr,
-            critic_learning_rate=lr,
-            batch_size=batch,
-            gamma=0.99,
-            tau=0.005,
-            n_critics=2,
-            expectile=0.7,
-            weight_temp=3.0,
-            max_weight=100.0,
-            actor_encoder_factory=encoder(),
-            critic_encoder_factory=encoder(),
-            value_encoder_factory=encoder(),
-            observation_scaler=scaler,
-        )
-    else:
-        config = d3rlpy.algos.CQLConfig(
-            actor_learning_rate=lr,
-            critic_learning_rate=lr,
-            temp_learning_rate=lr,
-            alpha_learning_rate=0.0,
-            batch_size=batch,
-            gamma=0.99,
-            tau=0.005,
-            n_critics=2,
-            conservative_weight=0.5,
-            n_action_samples=args.cql_actions,
-            initial_alpha=1.0,
-            initial_temperature=1.0,
-            soft_q_backup=False,
-            max_q_backup=False,
-            actor_encoder_factory=encoder(),
-            critic_encoder_factory=encoder(),
-            observation_scaler=scaler,
-        )
+    encoders = {
+        name: VectorEncoderFactory(hidden_units=[256, 256], activation="relu")
+        for name in ENCODERS[args.algo]
+    }
+    config = getattr(d3rlpy.algos, CONFIGS[args.algo])(
+        **hyperparameters(args), **encoders, observation_scaler=scaler
+    )
     return config.create(device="cpu:0")
 
 

@@ -1,11 +1,14 @@
 """The d3rlpy cross-check without d3rlpy: the worker's numpy preprocessing (hand-computed
-values, d3rlpy's episode / transition semantics emulated), the study's runs found by their
-settings, its tables and the exported-policy adapter."""
+values, d3rlpy's episode / transition semantics emulated) and algorithm settings, the study's
+runs found by their settings and data quality, its tables and the exported-policy adapter;
+with ``.venv-crosscheck`` (``make crosscheck``; skipped without it), one tiny real TD3+BC
+run of the worker (slow tier: ``-m slow``)."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -16,6 +19,8 @@ from tensordict import TensorDict
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "benchmarks"
+#: the interpreter with d3rlpy (``make crosscheck``)
+D3RLPY_PYTHON = ROOT / ".venv-crosscheck" / "bin" / "python"
 
 
 def _load(name: str):
@@ -224,7 +229,7 @@ def test_worker_matches_the_library_preprocessing(tiny_dataset, reward, observat
 # ----------------------------------------------------------------------------- the study
 
 
-def _context(**options):
+def _context(study="crosscheck", **options):
     from hydra import compose, initialize_config_dir
 
     import disa_iql.reproduce.config  # noqa: F401  (the reproduce and profile schemas)
@@ -235,14 +240,14 @@ def _context(**options):
     load_builtin()
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         overrides = [f"study.{k}={v}" for k, v in options.items()]
-        cfg = compose("reproduce", overrides=["study=crosscheck", *overrides])
+        cfg = compose("reproduce", overrides=[f"study={study}", *overrides])
     o = cfg.study
     return Context(
         o,
         cfg.profile,
         list(o.tasks or cfg.profile.tasks),
-        list(o.algos),
-        list(o.seeds),
+        list(o.algos or cfg.profile.algos),
+        list(o.seeds or cfg.profile.seeds),
         "runs",
         ["runs"],
     )
@@ -265,6 +270,152 @@ def test_d3rlpy_runs_are_found_by_their_settings_and_ours_are_the_tables_runs():
     std = _context(observation="standardize")
     other = subdirs(std, grid(Crosscheck().arms(std), std))
     assert not set(other.values()) & set(where.values())  # other settings: other runs
+
+
+def _cells(study, **options):
+    """The context of ``study`` and its cells by ``(arm, task, algo)`` with their subdirs."""
+    from disa_iql.study.registry import study_spec
+    from disa_iql.study.runner import grid, subdirs
+
+    ctx = _context(study, **options)
+    cells = grid(study_spec(ctx.options.study).arms(ctx), ctx)
+    where = subdirs(ctx, cells)
+    return ctx, {(c.arm.label, c.task, c.name): (c, where[c]) for c in cells}
+
+
+@pytest.fixture(scope="module")
+def on_quality():
+    """The ``crosscheck_quality`` preset's context and cells (composed once)."""
+    return _cells("crosscheck_quality")
+
+
+def test_the_quality_option_trains_both_sides_on_the_quality_datasets(on_quality):
+    from disa_iql.study.specs.crosscheck import dataset_dir
+
+    ctx, cells = on_quality
+    assert ctx.tasks == ["ood", "quarter"] and ctx.algos == ["bc", "iql", "td3_bc"]
+    assert ctx.seeds == [0, 1, 2] and ctx.options.quality == "medium-replay"
+    data = Path(ctx.profile.data_dir).resolve()
+    assert dataset_dir(ctx, "quarter") == data / "quarter-medium-replay"
+    for (arm, task, algo), (_, subdir) in cells.items():
+        if arm == "d3rlpy":
+            assert subdir.startswith(f"d3rlpy/{task}-medium-replay/{algo}-")
+    _, expert = _cells("crosscheck_quality", quality="expert")
+    d3rlpy = {v for (arm, _, _), (_, v) in cells.items() if arm == "d3rlpy"}
+    assert not d3rlpy & {v for (arm, _, _), (_, v) in expert.items() if arm == "d3rlpy"}
+    ours = {v for (arm, _, _), (_, v) in cells.items() if arm == "ours"}
+    assert not ours & {v for (arm, _, _), (_, v) in expert.items() if arm == "ours"}
+
+
+def test_our_side_on_a_quality_is_the_quality_studys_run_of_that_cell(on_quality):
+    """One config, one run: ours of ``crosscheck_quality`` are the quality study's
+    ``medium-replay`` cells (TD3+BC with its standardised observations, BC and IQL raw);
+    those the quality study finished are committed records (not trained again)."""
+    from disa_iql.study.runner import RUNNERS, grid, subdirs
+    from disa_iql.study.specs.quality import Quality
+    from disa_iql.train.runkey import REPO_ROOT
+
+    ctx, cells = on_quality
+    qctx = _context(
+        "quality", tasks="[ood,quarter]", algos="[bc,iql,td3_bc]", qualities="[medium-replay]"
+    )
+    arm = next(a for a in Quality().arms(qctx) if a.label == "medium-replay")
+    quality = {(c.task, c.name): v for c, v in subdirs(qctx, grid([arm], qctx)).items()}
+    assert len(quality) == 6
+    for (task, algo), subdir in quality.items():
+        assert cells[("ours", task, algo)][1] == subdir
+    store = REPO_ROOT / "results" / "runs"
+    for task, algo in (("ood", "bc"), ("ood", "iql"), ("quarter", "iql")):
+        subdir = cells[("ours", task, algo)][1]
+        assert all((store / f"{subdir}_seed{s}" / "results.json").exists() for s in ctx.seeds)
+    cell = cells[("d3rlpy", "ood", "td3_bc")][0]
+    assert RUNNERS["d3rlpy"].subdir(ctx, cell) == cells[("d3rlpy", "ood", "td3_bc")][1]
+
+
+def test_td3_bc_settings_reach_both_sides(on_quality):
+    """TD3+BC: standardised observations on both sides (BC and IQL keep ``observation``),
+    the worker's d3rlpy config the paper's defaults at the cross-check's lr and batch."""
+    from hydra import compose, initialize_config_dir
+
+    from disa_iql.study.runner import CONFIG_DIR
+    from disa_iql.study.specs.crosscheck import worker_command
+
+    ctx, cells = on_quality
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        for algo, want in (("td3_bc", "standardize"), ("bc", "raw")):
+            cell = cells[("ours", "ood", algo)][0]
+            cfg = compose("train", overrides=[*cell.overrides(ctx), "seed=0"])
+            assert cfg.preprocess.observation.value == want
+            assert cfg.task.dataset.endswith("/ood-medium-replay")
+    out = Path("runs/x")
+    cmd = worker_command(
+        ctx.options, cells[("d3rlpy", "ood", "td3_bc")][0], 2, Path("data/ood-medium-replay"), out
+    )
+    assert cmd[:2] == [ctx.options.python, str(BENCHMARKS / "d3rlpy_worker.py")]
+    args = worker.parse_args(cmd[2:])
+    assert (args.algo, args.seed, args.steps, args.observation) == (
+        "td3_bc",
+        2,
+        20000,
+        "standardize",
+    )
+    assert args.dataset == Path("data/ood-medium-replay") and args.out == out
+    assert worker.hyperparameters(args) == {
+        "actor_learning_rate": 3e-4,
+        "critic_learning_rate": 3e-4,
+        "batch_size": 256,
+        "gamma": 0.99,
+        "tau": 0.005,
+        "n_critics": 2,
+        "alpha": 2.5,
+        "target_smoothing_sigma": 0.2,
+        "target_smoothing_clip": 0.5,
+        "update_actor_interval": 2,
+    }
+    bc = worker.parse_args(
+        worker_command(ctx.options, cells[("d3rlpy", "ood", "bc")][0], 0, Path("d"), out)[2:]
+    )
+    assert bc.observation == "raw" and worker.ENCODERS["td3_bc"] == (
+        "actor_encoder_factory",
+        "critic_encoder_factory",
+    )
+
+
+def test_unknown_algorithm_or_quality_is_a_one_line_error():
+    from disa_iql.study.launch import StudyError
+    from disa_iql.study.specs.crosscheck import Crosscheck
+
+    with pytest.raises(StudyError, match=r"study.quality='replay' .* 'medium-replay'"):
+        Crosscheck().arms(_context(quality="replay"))
+    with pytest.raises(StudyError, match=r"\['disa_iql'\] not cross-checked; choose from"):
+        Crosscheck().arms(_context(algos="[bc,disa_iql]"))
+
+
+@pytest.mark.slow  # a d3rlpy process: its imports alone take seconds
+@pytest.mark.skipif(not D3RLPY_PYTHON.exists(), reason="no .venv-crosscheck (make crosscheck)")
+def test_the_worker_trains_td3_bc_with_d3rlpy(tiny_dataset, tmp_path):
+    """20 real d3rlpy TD3+BC steps on the tiny dataset: the paper's settings in its config,
+    the exported policy (scaler inside) our evaluator's policy in env units."""
+    from disa_iql.study.specs.crosscheck import TorchScriptPolicy
+
+    out = tmp_path / "run"
+    cmd = [str(D3RLPY_PYTHON), str(BENCHMARKS / "d3rlpy_worker.py"), "--dataset"]
+    cmd += [str(tiny_dataset), "--algo", "td3_bc", "--steps", "20", "--batch-size", "32"]
+    cmd += ["--observation", "standardize", "--out", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    result = json.loads((out / "result.json").read_text())
+    config = result["d3rlpy_config"]
+    assert result["algo"] == "td3_bc" and result["steps"] == 20 and config["batch_size"] == 32
+    assert (config["alpha"], config["update_actor_interval"]) == (2.5, 2)
+    assert (config["target_smoothing_sigma"], config["target_smoothing_clip"]) == (0.2, 0.5)
+    assert config["observation_scaler"]["type"] == "standard"
+    metadata, _ = worker.read_dataset(tiny_dataset)
+    norm = metadata["normalization"]
+    policy = TorchScriptPolicy(out / "policy.pt", norm["action_low"], norm["action_high"])
+    obs = torch.randn(4, len(norm["obs_mean"]))
+    action = policy(TensorDict({"observation": obs}, batch_size=[4]))["action"]
+    low, high = torch.tensor(norm["action_low"]), torch.tensor(norm["action_high"])
+    assert action.shape == (4, len(low)) and ((action >= low) & (action <= high)).all()
 
 
 def _cell(arm, task, algo, success, unseen=None, rate=50.0):
@@ -302,25 +453,47 @@ def test_report_tables_and_verdicts(tmp_path):
     ctx = _context()
     r = Results(ctx, {(c.arm, c.task, c.algo): c for c in found}, 2000, tmp_path)
     lines = Crosscheck().report(r)
-    bc = [
-        c.strip()
-        for c in next(ln for ln in lines if ln.startswith("| in_dist | bc | 3 / 3 |"))
-        .strip("|")
-        .split("|")
-    ]
+
+    def row(start: str) -> list[str]:  # the cells of the first table's row, its data column out
+        cells = [c.strip() for c in next(ln for ln in lines if ln.startswith(start)).split("|")]
+        assert cells[2] == "expert"
+        return [cells[1], *cells[3:-1]]
+
+    bc = row("| in_dist | expert | bc | 3 / 3 |")
     assert bc[3].startswith("80.0 [") and bc[4] == "80.0 [80.0, 80.0]"
     assert bc[5:9] == ["-"] * 4 and bc[10] == "-"  # in_dist: no halves
     assert bc[9].startswith("+0.0 [") and bc[11] == "CI includes 0: not resolved"
-    iql = [
-        c.strip()
-        for c in next(ln for ln in lines if ln.startswith("| ood | iql |")).strip("|").split("|")
-    ]
+    iql = row("| ood | expert | iql |")
     assert iql[3].startswith("70.0 [") and iql[5].startswith("50.0 [")  # ours, unseen half
     assert iql[6] == "70.0 [70.0, 70.0]" and iql[8] == "100.0 [100.0, 100.0]"
     assert iql[9].startswith("-20.0 [-30.0, ") and iql[11] == "CI excludes 0"
-    assert "| in_dist | bc | 8.00 | 8.00 | 99.2 | 99.2 | 50.0 | 50.0 |" in lines
-    assert any(ln.startswith("| ood | iql |") and ln.endswith("| 50.0 | 25.0 |") for ln in lines)
-    assert "- d3rlpy 2.8.1; preprocessing (both): observation `raw`" in "\n".join(lines)
+    assert "| in_dist | expert | bc | 8.00 | 8.00 | 99.2 | 99.2 | 50.0 | 50.0 |" in lines
+    assert any(
+        ln.startswith("| ood | expert | iql |") and ln.endswith("| 50.0 | 25.0 |") for ln in lines
+    )
+    text = "\n".join(lines)
+    assert "- d3rlpy 2.8.1; preprocessing (both): observation `raw`, reward" in text
+    assert "- data (both): quality `expert`, `data/default/<task>`" in text
+
+
+def test_report_names_the_data_and_td3_bcs_observations(tmp_path):
+    from disa_iql.study.results import Results
+    from disa_iql.study.specs.crosscheck import Crosscheck
+
+    found = [
+        _cell(arm, task, "td3_bc", [0.5, 0.6], [0.2, 0.3])
+        for arm in ("ours", "d3rlpy")
+        for task in ("ood", "quarter")
+    ]
+    ctx = _context("crosscheck_quality")
+    r = Results(ctx, {(c.arm, c.task, c.algo): c for c in found}, 200, tmp_path)
+    lines = Crosscheck().report(r)
+    text = "\n".join(lines)
+    assert "observation `raw` (td3_bc `standardize`), reward `scale`" in text
+    assert "- data (both): quality `medium-replay`, `data/default/<task>-medium-replay`" in text
+    for task in ("ood", "quarter"):  # both leave goals unseen: their halves are shown
+        row = next(ln for ln in lines if ln.startswith(f"| {task} | medium-replay | td3_bc | 2 /"))
+        assert "| 25.0 [20.0, 30.0] | 25.0 [20.0, 30.0] | 100.0 [100.0, 100.0] |" in row
 
 
 def test_torchscript_policy_writes_env_actions(tmp_path):

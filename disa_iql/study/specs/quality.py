@@ -12,6 +12,7 @@ from disa_iql.study.aggregate import aggregate_table
 from disa_iql.study.launch import dataset_command, run_command
 from disa_iql.study.render import line_figure, md_table
 from disa_iql.study.results import Results
+from disa_iql.study.spec import Context
 from disa_iql.study.specs.baselines import diagnostics
 
 QUALITIES = ["expert", "medium", "medium-replay", "medium-expert"]
@@ -19,6 +20,28 @@ VARIANTS = {
     "ensemble": ["algo=disa_iql", "penalty=ensemble"],
     "return_range": ["algo=iql", "preprocess.reward=return_range"],
 }
+
+
+def dataset_name(task: str, quality: str) -> str:
+    """The dataset of ``task`` at ``quality``, a folder of ``profile.data_dir``: ``<task>``
+    (``expert``: the task's own data), else ``<task>-<quality>``."""
+    return task if quality == "expert" else f"{task}-{quality}"
+
+
+def dataset_overrides(quality: str) -> tuple[str, ...]:
+    """The training overrides that point every task at its ``quality`` dataset (none for
+    ``expert``, so those runs are the other studies')."""
+    return () if quality == "expert" else (f"task.dataset=${{data_dir}}/${{task.name}}-{quality}",)
+
+
+def generate_missing(ctx: Context, quality: str, tasks: list[str]) -> None:
+    """Generate the ``quality`` datasets of ``tasks`` that ``profile.data_dir`` lacks
+    (``expert``: the engine's own datasets, nothing here)."""
+    data_dir = Path(ctx.profile.data_dir).resolve()
+    names = {t: dataset_name(t, quality) for t in tasks}
+    missing = [t for t, name in names.items() if not (data_dir / name / "metadata.json").exists()]
+    if quality != "expert" and missing:
+        run_command(dataset_command(missing, ctx.profile.episodes, data_dir, quality))
 
 
 @dataclass
@@ -44,19 +67,15 @@ class Quality(Study):
         o, arms = ctx.options, []
         for q in o.qualities:
             tasks = tuple(t for t in ctx.tasks if q in self.qualities(o, t))
-            data = () if q == "expert" else (f"task.dataset=${{data_dir}}/${{task.name}}-{q}",)
+            data = dataset_overrides(q)
             arms.append(Arm(q, data, tasks))
             for v, (algo, *extra) in o.variants.items():
                 arms.append(Arm(f"{q}, {v}", (*data, *extra), tasks, (algo.removeprefix("algo="),)))
         return arms
 
     def prepare(self, ctx) -> None:
-        data_dir = Path(ctx.profile.data_dir).resolve()
         for q in [] if ctx.report_only else ctx.options.qualities:
-            tasks = [t for t in ctx.tasks if q in self.qualities(ctx.options, t)]
-            missing = [t for t in tasks if not (data_dir / f"{t}-{q}" / "metadata.json").exists()]
-            if q != "expert" and missing:
-                run_command(dataset_command(missing, ctx.profile.episodes, data_dir, q))
+            generate_missing(ctx, q, [t for t in ctx.tasks if q in self.qualities(ctx.options, t)])
 
     def rows(self, r: Results) -> list[tuple[str, str, str]]:  # (label, algorithm, arm suffix)
         variants = [(v, ov[0].removeprefix("algo=")) for v, ov in r.ctx.options.variants.items()]
